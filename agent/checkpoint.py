@@ -1,0 +1,185 @@
+"""Checkpoints: tensors in safetensors, metadata in JSON, written atomically.
+
+Nothing is ever unpickled. A checkpoint directory holds `weights.safetensors` (actor,
+critic, normalizer statistics) and `meta.json` (env, goal space, config, versions,
+the SHA-256 of the weights file and every tensor's shape and dtype). Loading checks
+all of it and names the file and the problem when something is off.
+
+A directory is replaced in two renames (`new` -> live after live -> `old`), so a
+crash at any moment leaves either the previous or the new checkpoint readable;
+`resolve_checkpoint` falls back to `.old` when the crash came between the renames.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.numpy import load as st_load_bytes
+from safetensors.numpy import save as st_save_bytes
+
+FORMAT = "protoge-checkpoint/1"
+WEIGHTS = "weights.safetensors"
+META = "meta.json"
+MAX_FILE_BYTES = 2 * 1024**3  # refuse anything larger before reading it
+MAX_META_BYTES = 1024**2
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used; the message names the file and the reason."""
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write via a temp file in the same directory, fsync, then rename over `path`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with _suppress():
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_json(path: Path, obj: Any) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=1, sort_keys=True) + "\n").encode())
+
+
+class _suppress:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> bool:
+        return True
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def write_tensor_dir(directory: Path, tensors: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+    """Write `tensors` + `meta` as a checkpoint directory, replacing it atomically."""
+    directory = Path(directory)
+    arrays = {k: np.ascontiguousarray(v) for k, v in tensors.items()}
+    blob = st_save_bytes(arrays)
+    meta = dict(meta)
+    meta["format"] = FORMAT
+    meta["sha256"] = _sha256(blob)
+    meta["tensors"] = {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in arrays.items()}
+    directory.parent.mkdir(parents=True, exist_ok=True)
+    new = Path(tempfile.mkdtemp(prefix=f".{directory.name}.new.", dir=directory.parent))
+    try:
+        atomic_write_bytes(new / WEIGHTS, blob)
+        atomic_write_json(new / META, meta)
+        old = directory.with_name(directory.name + ".old")
+        if old.exists():
+            shutil.rmtree(old)
+        if directory.exists():
+            os.replace(directory, old)
+        os.replace(new, directory)
+        if old.exists():
+            shutil.rmtree(old)
+    except BaseException:
+        shutil.rmtree(new, ignore_errors=True)
+        raise
+
+
+def resolve_checkpoint(path: Path) -> Path:
+    """A run directory, a checkpoint directory, or a file in one -> the checkpoint dir."""
+    path = Path(path)
+    if path.is_file() and path.name in (WEIGHTS, META):
+        path = path.parent
+    for candidate in (path, path / "checkpoint"):
+        if (candidate / META).is_file():
+            return candidate
+        old = candidate.with_name(candidate.name + ".old")
+        if not candidate.exists() and (old / META).is_file():
+            return old
+    if not path.exists():
+        raise CheckpointError(f"{path}: no such file or directory")
+    raise CheckpointError(
+        f"{path}: not a checkpoint (expected {META} and {WEIGHTS} here or in {path}/checkpoint)"
+    )
+
+
+def read_meta(directory: Path) -> dict[str, Any]:
+    file = Path(directory) / META
+    if not file.is_file():
+        raise CheckpointError(f"{file}: missing")
+    if file.stat().st_size > MAX_META_BYTES:
+        raise CheckpointError(f"{file}: larger than {MAX_META_BYTES} bytes, refusing to read")
+    try:
+        meta = json.loads(file.read_bytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise CheckpointError(f"{file}: not valid JSON ({e})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise CheckpointError(f"{file}: not a ProtoGE checkpoint (format must be {FORMAT!r})")
+    if not isinstance(meta.get("tensors"), dict) or not isinstance(meta.get("sha256"), str):
+        raise CheckpointError(f"{file}: missing the 'tensors' manifest or 'sha256'")
+    return meta
+
+
+def read_tensor_dir(directory: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Load and verify a checkpoint directory: hash, manifest, shapes, dtypes, finiteness."""
+    directory = Path(directory)
+    meta = read_meta(directory)
+    file = directory / WEIGHTS
+    if not file.is_file():
+        raise CheckpointError(f"{file}: missing")
+    if file.stat().st_size > MAX_FILE_BYTES:
+        raise CheckpointError(f"{file}: larger than {MAX_FILE_BYTES} bytes, refusing to read")
+    blob = file.read_bytes()
+    if _sha256(blob) != meta["sha256"]:
+        raise CheckpointError(f"{file}: contents do not match the SHA-256 in {META} (truncated or modified)")
+    try:
+        tensors = st_load_bytes(blob)
+    except (SafetensorError, ValueError, OSError) as e:
+        raise CheckpointError(f"{file}: not a valid safetensors file ({e})") from None
+    manifest = meta["tensors"]
+    if set(manifest) != set(tensors):
+        raise CheckpointError(f"{file}: tensor names do not match the manifest in {META}")
+    for name, arr in tensors.items():
+        spec = manifest[name]
+        if (
+            not isinstance(spec, dict)
+            or list(arr.shape) != spec.get("shape")
+            or str(arr.dtype) != spec.get("dtype")
+        ):
+            raise CheckpointError(
+                f"{file}: tensor {name!r} is {arr.dtype}{list(arr.shape)}, manifest says {spec}"
+            )
+        if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+            raise CheckpointError(f"{file}: tensor {name!r} contains NaN or Inf")
+    return tensors, meta
+
+
+def module_arrays(prefix: str, module: torch.nn.Module) -> dict[str, np.ndarray]:
+    return {f"{prefix}.{k}": v.detach().float().cpu().numpy() for k, v in module.state_dict().items()}
+
+
+def load_module(prefix: str, module: torch.nn.Module, tensors: dict[str, np.ndarray], source: str) -> None:
+    """Load `prefix.*` tensors into `module`, checking names and shapes first."""
+    expected = module.state_dict()
+    got = {k[len(prefix) + 1 :]: v for k, v in tensors.items() if k.startswith(prefix + ".")}
+    if set(got) != set(expected):
+        missing = sorted(set(expected) - set(got))[:3]
+        raise CheckpointError(f"{source}: {prefix} parameters do not match the network (missing {missing})")
+    for k, v in expected.items():
+        if tuple(got[k].shape) != tuple(v.shape):
+            raise CheckpointError(
+                f"{source}: {prefix}.{k} has shape {tuple(got[k].shape)}, the network needs {tuple(v.shape)}"
+            )
+    module.load_state_dict({k: torch.from_numpy(np.array(got[k])) for k in expected})

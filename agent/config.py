@@ -1,0 +1,187 @@
+"""Training configuration: one frozen dataclass, presets as functions."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+RELABEL_STRATEGIES = ("future", "futureactual")
+PRESETS = ("paper", "cpu")
+
+
+@dataclass(frozen=True, kw_only=True)
+class RelabelMix:
+    """Fractions of each training batch by goal source; the rest keeps the real goal."""
+
+    future: float = 0.8
+    """A goal achieved later in the same episode (HER's `future`)."""
+    actual: float = 0.0
+    """The (Protoge-encoded) desired goal of a random stored transition."""
+
+    def __post_init__(self) -> None:
+        if self.future < 0 or self.actual < 0 or self.future + self.actual > 1:
+            raise ValueError(f"relabel fractions must be >= 0 and sum to <= 1, got {self}")
+
+    @property
+    def real(self) -> float:
+        return 1.0 - self.future - self.actual
+
+
+def relabel_mix(strategy: str) -> RelabelMix:
+    """The paper's mixes: `future` 80/0/20, `futureactual` 40/40/20."""
+    if strategy == "future":
+        return RelabelMix(future=0.8, actual=0.0)
+    if strategy == "futureactual":
+        return RelabelMix(future=0.4, actual=0.4)
+    raise ValueError(f"unknown relabel strategy {strategy!r}; valid: {', '.join(RELABEL_STRATEGIES)}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainConfig:
+    """Everything a training run depends on; saved as the run's config.json."""
+
+    env: str = "push"
+    """Short env name: push, pickandplace, slide, reach, pushandreach."""
+    goal: str = "objgrip"
+    """Training goal space (obj, objgrip, all, obj-<eps>, grip)."""
+    relabel: str = "futureactual"
+    """Relabelling strategy: future or futureactual."""
+    seed: int = 0
+    preset: str = "paper"
+    """Name of the preset the other fields started from (recorded, not applied)."""
+    episodes: int = 5000
+    """Training episodes in total (summed over parallel envs)."""
+    n_envs: int = 12
+    """Parallel training envs, stepped in lockstep."""
+    hidden: int = 512
+    """Width of the 3 hidden layers of actor and critic."""
+    layers: int = 3
+    batch_size: int = 1000
+    transitions_per_update: float = 2.0
+    """Environment transitions per gradient step (the paper: one step per 2)."""
+    target_every: int = 40
+    """Gradient steps between target-network updates."""
+    polyak: float = 0.05
+    """Target update factor: target <- (1 - polyak) target + polyak online."""
+    lr_actor: float = 1e-3
+    lr_critic: float = 1e-3
+    action_l2: float = 0.1
+    gamma: float = 0.98
+    noise: float = 0.1
+    """Std of the Gaussian exploration noise on actions in [-1, 1]."""
+    epsilon: float = 0.3
+    """Probability of a uniformly random exploration action."""
+    warmup_transitions: int = 5000
+    """Random-action transitions collected before learning starts."""
+    buffer_transitions: int = 1_000_000
+    clip_obs: float = 5.0
+    """Normalized inputs are clipped to [-clip_obs, clip_obs]."""
+    eval_every: int = 100
+    """Training episodes between evaluations (and checkpoints)."""
+    eval_episodes: int = 24
+    amp: str = "none"
+    """Autocast precision for the networks: none or bf16."""
+    threads: int = 0
+    """torch intra-op threads (0: leave torch's default)."""
+    device: str = "cpu"
+    extra: dict[str, Any] = field(default_factory=dict)
+    """Free-form notes carried into config.json (e.g. the transfer source)."""
+
+    def __post_init__(self) -> None:
+        from agent.goals import goal_space
+
+        goal_space(self.env, self.goal)  # raises on unknown env/space names
+        relabel_mix(self.relabel)
+        if self.amp not in ("none", "bf16"):
+            raise ValueError(f"amp must be 'none' or 'bf16', got {self.amp!r}")
+        for name in (
+            "episodes",
+            "n_envs",
+            "hidden",
+            "layers",
+            "batch_size",
+            "target_every",
+            "eval_every",
+            "eval_episodes",
+        ):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.transitions_per_update <= 0:
+            raise ValueError("transitions_per_update must be > 0")
+        if not 0 <= self.epsilon <= 1 or not 0 < self.polyak <= 1 or not 0 < self.gamma < 1:
+            raise ValueError("epsilon must be in [0, 1], polyak in (0, 1], gamma in (0, 1)")
+
+    @property
+    def mix(self) -> RelabelMix:
+        return relabel_mix(self.relabel)
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> TrainConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"config has unknown fields: {', '.join(sorted(unknown))}")
+        return cls(**d)
+
+
+def paper(env: str = "push", **overrides: Any) -> TrainConfig:
+    """Exactly the paper's settings (section 3, 'Implementation Highlights')."""
+    base = dict(
+        env=env,
+        preset="paper",
+        n_envs=12,
+        hidden=512,
+        layers=3,
+        batch_size=1000,
+        transitions_per_update=2.0,
+        target_every=40,
+        polyak=0.05,
+        lr_actor=1e-3,
+        lr_critic=1e-3,
+        action_l2=0.1,
+        gamma=0.98,
+        noise=0.1,
+        epsilon=0.0 if env == "slide" else 0.3,
+        amp="none",
+    )
+    return TrainConfig(**{**base, **overrides})
+
+
+def cpu(env: str = "push", **overrides: Any) -> TrainConfig:
+    """Tuned for a 2-core CPU: bf16 autocast and the replay ratio the learner sustains.
+
+    See docs/RESULTS.md for the measurements behind these numbers.
+    """
+    base = dict(
+        env=env,
+        preset="cpu",
+        n_envs=8,
+        hidden=256,
+        layers=3,
+        batch_size=1024,
+        transitions_per_update=2.0,
+        target_every=40,
+        polyak=0.05,
+        lr_actor=1e-3,
+        lr_critic=1e-3,
+        action_l2=0.1,
+        gamma=0.98,
+        noise=0.1,
+        epsilon=0.0 if env == "slide" else 0.3,
+        amp="bf16",
+        warmup_transitions=2000,
+        threads=2,
+    )
+    return TrainConfig(**{**base, **overrides})
+
+
+def preset(name: str, env: str, **overrides: Any) -> TrainConfig:
+    if name == "paper":
+        return paper(env, **overrides)
+    if name == "cpu":
+        return cpu(env, **overrides)
+    raise ValueError(f"unknown preset {name!r}; valid: {', '.join(PRESETS)}")

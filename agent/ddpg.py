@@ -1,0 +1,152 @@
+"""DDPG for goal-conditioned actor and critic, with the paper's target clipping.
+
+The update reads top to bottom: target, critic loss, actor loss, polyak step. It
+returns detached tensors so that the hot loop never waits on a host sync; the caller
+turns them into floats when it logs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+
+import numpy as np
+import torch
+from torch import nn
+
+from agent.config import TrainConfig
+from agent.networks import Actor, Critic
+from agent.normalizer import Normalizer
+from agent.relabel import Batch
+
+
+def build_nets(cfg: TrainConfig, obs_dim: int, goal_dim: int, act_dim: int) -> tuple[Actor, Critic]:
+    return (
+        Actor(obs_dim + goal_dim, act_dim, cfg.hidden, cfg.layers),
+        Critic(obs_dim + goal_dim, act_dim, cfg.hidden, cfg.layers),
+    )
+
+
+class DDPG:
+    def __init__(
+        self,
+        actor: Actor,
+        critic: Critic,
+        obs_norm: Normalizer,
+        goal_norm: Normalizer,
+        cfg: TrainConfig,
+    ):
+        self.cfg = cfg
+        self.device = torch.device(cfg.device)
+        self.actor = actor.to(self.device)
+        self.critic = critic.to(self.device)
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.obs_norm = obs_norm
+        self.goal_norm = goal_norm
+        fused = self.device.type in ("cpu", "cuda")
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor, fused=fused)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic, fused=fused)
+        self.q_min = -1.0 / (1.0 - cfg.gamma)
+        self.updates = 0
+        self._norm_cache: tuple[int, torch.Tensor, torch.Tensor] | None = None
+
+    # -- inputs -------------------------------------------------------------
+    def _norm_params(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(mean, 1/std) over [obs, goal], rebuilt only when the stats changed."""
+        key = int(self.obs_norm.count + self.goal_norm.count)
+        if self._norm_cache is None or self._norm_cache[0] != key:
+            mean = np.concatenate([self.obs_norm.mean, self.goal_norm.mean])
+            std = np.concatenate([self.obs_norm.std, self.goal_norm.std])
+            self._norm_cache = (
+                key,
+                torch.as_tensor(mean, dtype=torch.float32, device=self.device),
+                torch.as_tensor(1.0 / std, dtype=torch.float32, device=self.device),
+            )
+        return self._norm_cache[1], self._norm_cache[2]
+
+    def inputs(self, obs: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        mean, inv = self._norm_params()
+        clip = self.cfg.clip_obs
+        return ((torch.cat([obs, goal], dim=-1) - mean) * inv).clamp_(-clip, clip)
+
+    def autocast(self) -> contextlib.AbstractContextManager:
+        if self.cfg.amp == "bf16":
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """Deterministic actions (N, act_dim) for observations (N, o) and goals (N, g)."""
+        o = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
+        g = torch.as_tensor(goal, dtype=torch.float32, device=self.device)
+        with self.autocast():
+            a = self.actor(self.inputs(o, g))
+        return a.float().cpu().numpy()
+
+    # -- learning -----------------------------------------------------------
+    def to_tensors(self, batch: Batch) -> tuple[torch.Tensor, ...]:
+        # One host array, one copy into torch, then views: fewer small allocations.
+        flat = np.concatenate(
+            [batch.obs, batch.goal, batch.act, batch.reward[:, None], batch.next_obs], axis=1
+        ).astype(np.float32, copy=False)
+        t = torch.from_numpy(flat).to(self.device, non_blocking=True)
+        o, g, a = batch.obs.shape[1], batch.goal.shape[1], batch.act.shape[1]
+        return torch.split(t, [o, g, a, 1, o], dim=1)
+
+    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+        obs, goal, act, reward, next_obs = self.to_tensors(batch)
+        reward = reward.squeeze(1)
+        x = self.inputs(obs, goal)
+        x_next = self.inputs(next_obs, goal)
+        cfg = self.cfg
+
+        with torch.no_grad(), self.autocast():
+            next_q = self.critic_target(x_next, self.actor_target(x_next)).float()
+            target = (reward + cfg.gamma * next_q).clamp(self.q_min, 0.0)
+
+        with self.autocast():
+            q = self.critic(x, act).float()
+        critic_loss = (q - target).pow(2).mean()
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+
+        # The actor's loss flows through the critic, but the critic's weights need no
+        # gradient here: freezing them skips a third of that backward pass.
+        self.critic.requires_grad_(False)
+        with self.autocast():
+            pi = self.actor(x)
+            q_pi = self.critic(x, pi).float()
+        actor_loss = -q_pi.mean() + cfg.action_l2 * pi.float().pow(2).mean()
+        self.actor_opt.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_opt.step()
+        self.critic.requires_grad_(True)
+
+        self.updates += 1
+        if self.updates % cfg.target_every == 0:
+            self.polyak_update()
+        return {
+            "critic_loss": critic_loss.detach(),
+            "actor_loss": actor_loss.detach(),
+            "q": q.detach().mean(),
+        }
+
+    @torch.no_grad()
+    def polyak_update(self) -> None:
+        for online, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
+            t = list(target.parameters())
+            torch._foreach_lerp_(t, list(online.parameters()), self.cfg.polyak)
+
+    # -- state --------------------------------------------------------------
+    def modules(self) -> dict[str, nn.Module]:
+        return {
+            "actor": self.actor,
+            "critic": self.critic,
+            "actor_target": self.actor_target,
+            "critic_target": self.critic_target,
+        }
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"actor_opt": self.actor_opt, "critic_opt": self.critic_opt}

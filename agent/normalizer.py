@@ -1,0 +1,57 @@
+"""Running mean/std normalizer for network inputs (obs and goals)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+
+class Normalizer:
+    """Tracks mean and std of a feature vector; `normalize` clips to [-clip, clip].
+
+    Statistics are kept as float64 sums so that the order of updates does not matter
+    and a saved/loaded normalizer continues bit-identically.
+    """
+
+    def __init__(self, dim: int, clip: float = 5.0, eps: float = 1e-2):
+        self.dim = dim
+        self.clip = clip
+        self.eps = eps  # std floor: constant features (e.g. a blocked gripper) stay finite
+        self.count = 0.0
+        self.sum = np.zeros(dim)
+        self.sumsq = np.zeros(dim)
+        self.mean = np.zeros(dim)
+        self.std = np.ones(dim)
+
+    def update(self, x: np.ndarray) -> None:
+        x = np.asarray(x, dtype=np.float64).reshape(-1, self.dim)
+        self.count += x.shape[0]
+        self.sum += x.sum(axis=0)
+        self.sumsq += np.square(x).sum(axis=0)
+        self.mean = self.sum / self.count
+        var = np.maximum(self.sumsq / self.count - np.square(self.mean), 0.0)
+        self.std = np.maximum(np.sqrt(var), self.eps)
+
+    def normalize(self, x: np.ndarray) -> np.ndarray:
+        return np.clip((x - self.mean) / self.std, -self.clip, self.clip)
+
+    def torch_params(self, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
+        """(mean, 1/std) as float32 tensors, for normalizing inside a batched forward."""
+        mean = torch.as_tensor(self.mean, dtype=torch.float32, device=device)
+        inv = torch.as_tensor(1.0 / self.std, dtype=torch.float32, device=device)
+        return mean, inv
+
+    def state(self) -> dict[str, np.ndarray]:
+        return {"count": np.array([self.count]), "sum": self.sum, "sumsq": self.sumsq}
+
+    def load_state(self, state: dict[str, np.ndarray]) -> None:
+        for key in ("sum", "sumsq"):
+            if state[key].shape != (self.dim,):
+                raise ValueError(f"normalizer {key}: expected shape ({self.dim},), got {state[key].shape}")
+        self.count = float(state["count"][0])
+        self.sum = np.asarray(state["sum"], dtype=np.float64).copy()
+        self.sumsq = np.asarray(state["sumsq"], dtype=np.float64).copy()
+        if self.count > 0:
+            self.mean = self.sum / self.count
+            var = np.maximum(self.sumsq / self.count - np.square(self.mean), 0.0)
+            self.std = np.maximum(np.sqrt(var), self.eps)

@@ -1,0 +1,83 @@
+"""`load_policy`: a trained agent that drives the unmodified gymnasium-robotics envs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from agent import checkpoint as ckpt
+from agent.goals import GoalSpace, goal_space
+from agent.networks import Actor
+from agent.normalizer import Normalizer
+
+
+class Policy:
+    """Maps the env's *native* observation dict to actions in [-1, 1].
+
+    `desired_goal` is in the env's own coarse space; the Protoge map of the training
+    space is applied here, so callers never see the finer goal.
+    """
+
+    def __init__(
+        self,
+        actor: Actor,
+        obs_norm: Normalizer,
+        goal_norm: Normalizer,
+        space: GoalSpace,
+        meta: dict[str, Any],
+    ):
+        self.actor = actor.eval()
+        self.obs_norm = obs_norm
+        self.goal_norm = goal_norm
+        self.space = space
+        self.meta = meta
+
+    @property
+    def env(self) -> str:
+        return self.space.env
+
+    def protoge(self, coarse_goal: np.ndarray) -> np.ndarray:
+        return self.space.protoge(coarse_goal)
+
+    @torch.no_grad()
+    def __call__(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        o = np.asarray(obs["observation"], dtype=np.float64)
+        single = o.ndim == 1
+        goal = self.space.protoge(obs["desired_goal"])
+        o2, g2 = np.atleast_2d(o), np.atleast_2d(goal)
+        if o2.shape[1] != self.space.obs_dim:
+            raise ValueError(f"observation: expected (N, {self.space.obs_dim}), got {o.shape}")
+        x = np.concatenate([self.obs_norm.normalize(o2), self.goal_norm.normalize(g2)], axis=1)
+        a = self.actor(torch.as_tensor(x, dtype=torch.float32)).numpy()
+        return a[0] if single else a
+
+
+def load_policy(path: str | Path) -> Policy:
+    """Load a policy from a run directory or a checkpoint directory (safetensors + JSON)."""
+    directory = ckpt.resolve_checkpoint(Path(path))
+    tensors, meta = ckpt.read_tensor_dir(directory)
+    where = str(directory / ckpt.META)
+    try:
+        space = goal_space(str(meta["env"]), str(meta["goal_space"]))
+        hidden, layers = int(meta["hidden"]), int(meta["layers"])
+        obs_dim, goal_dim, act_dim = int(meta["obs_dim"]), int(meta["goal_dim"]), int(meta["act_dim"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise ckpt.CheckpointError(f"{where}: bad or missing field ({e})") from None
+    if (obs_dim, goal_dim) != (space.obs_dim, space.dim) or not (1 <= hidden <= 8192 and 1 <= layers <= 16):
+        raise ckpt.CheckpointError(f"{where}: dimensions do not fit {space.env}/{space.name}")
+    actor = Actor(obs_dim + goal_dim, act_dim, hidden, layers)
+    ckpt.load_module("actor", actor, tensors, str(directory))
+    norms = []
+    for name, dim in (("obs_norm", obs_dim), ("goal_norm", goal_dim)):
+        norm = Normalizer(dim, float(meta.get("clip_obs", 5.0)))
+        try:
+            norm.load_state({k: tensors[f"{name}.{k}"] for k in ("count", "sum", "sumsq")})
+        except KeyError as e:
+            raise ckpt.CheckpointError(f"{directory}: missing normalizer tensor {e}") from None
+        except ValueError as e:
+            raise ckpt.CheckpointError(f"{directory}: {e}") from None
+        norms.append(norm)
+    return Policy(actor, norms[0], norms[1], space, meta)

@@ -1,0 +1,361 @@
+"""The training loop: N lockstep envs, HER relabelling, DDPG, evaluation, checkpoints.
+
+A run directory holds `config.json`, `metrics.jsonl` (one line per evaluation),
+`progress.json` (for the lab's progress bar), `checkpoint/` (what a policy needs) and
+`resume/` (buffer, optimizers, targets and RNG states, for `--resume`). Checkpoints
+and resume state are written together at episode-batch boundaries, so a resumed run
+continues bit-identically from the last one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from agent import checkpoint as ckpt
+from agent.config import TrainConfig
+from agent.ddpg import DDPG, build_nets
+from agent.envs import EPISODE_STEPS, ProtogeWrapper, make_env
+from agent.goals import GoalSpace, coarse_space_name, goal_space
+from agent.normalizer import Normalizer
+from agent.relabel import sample_batch
+from agent.replay import EpisodeBuffer
+
+EVAL_SEED_BASE = 1_000_003
+
+
+class TrainingError(RuntimeError):
+    """Training cannot go on (e.g. NaN losses); the last good checkpoint is kept."""
+
+
+def versions() -> dict[str, str]:
+    import gymnasium
+    import gymnasium_robotics
+    import mujoco
+
+    return {
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "mujoco": mujoco.__version__,
+        "gymnasium": gymnasium.__version__,
+        "gymnasium_robotics": gymnasium_robotics.__version__,
+    }
+
+
+class Trainer:
+    """Owns the envs, the buffer and the learner of one run directory."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path, init: Path | None = None):
+        self.cfg = cfg
+        self.run_dir = Path(run_dir)
+        if cfg.threads > 0:
+            torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.space: GoalSpace = goal_space(cfg.env, cfg.goal)
+        self.coarse: GoalSpace = goal_space(cfg.env, coarse_space_name(cfg.env))
+        self.envs = [ProtogeWrapper(make_env(cfg.env), self.space) for _ in range(cfg.n_envs)]
+        n_eval = min(cfg.n_envs, cfg.eval_episodes)
+        self.eval_envs = [ProtogeWrapper(make_env(cfg.env), self.space) for _ in range(n_eval)]
+        obs_dim = self.space.obs_dim
+        act_dim = self.envs[0].action_space.shape[0]
+        capacity = max(cfg.n_envs, cfg.buffer_transitions // EPISODE_STEPS)
+        self.buffer = EpisodeBuffer(capacity, EPISODE_STEPS, obs_dim, self.space.dim, act_dim)
+        actor, critic = build_nets(cfg, obs_dim, self.space.dim, act_dim)
+        self.agent = DDPG(
+            actor, critic, Normalizer(obs_dim, cfg.clip_obs), Normalizer(self.space.dim, cfg.clip_obs), cfg
+        )
+        self.episodes = 0
+        self.env_steps = 0
+        self.wall = 0.0
+        self.update_credit = 0.0
+        self.train_successes: list[float] = []
+        self.evals = 0
+        self.first_reset = True
+        if init is not None:
+            load_weights_into(self.agent, Path(init), self.space)
+
+    # -- the loop -----------------------------------------------------------
+    def collect_episodes(self, metrics_acc: list[dict[str, torch.Tensor]]) -> None:
+        """Run one episode in each env, learning as transitions arrive."""
+        cfg, n, T = self.cfg, self.cfg.n_envs, EPISODE_STEPS
+        obs = np.zeros((n, T + 1, self.space.obs_dim))
+        ag = np.zeros((n, T + 1, self.space.dim))
+        dg = np.zeros((n, T, self.space.dim))
+        act = np.zeros((n, T, 4))
+        for i, env in enumerate(self.envs):
+            seed = cfg.seed * 10_000 + i if self.first_reset else None
+            o, _ = env.reset(seed=seed)
+            obs[i, 0], ag[i, 0], dg[i, :] = o["observation"], o["achieved_goal"], o["desired_goal"]
+        self.first_reset = False
+        warm = self.env_steps < max(cfg.warmup_transitions, n * T)
+        success = np.zeros(n)
+        for t in range(T):
+            if warm:
+                a = self.rng.uniform(-1, 1, (n, 4))
+            else:
+                a = self.agent.act(obs[:, t], dg[:, t])
+                a = np.clip(a + cfg.noise * self.rng.standard_normal(a.shape), -1, 1)
+                rand = self.rng.random(n) < cfg.epsilon
+                a[rand] = self.rng.uniform(-1, 1, (int(rand.sum()), 4))
+            act[:, t] = a
+            for i, env in enumerate(self.envs):
+                o, _, _, _, info = env.step(a[i])
+                obs[i, t + 1], ag[i, t + 1] = o["observation"], o["achieved_goal"]
+                success[i] = info["is_success"]
+            self.env_steps += n
+            if not warm:
+                self.update_credit += n / cfg.transitions_per_update
+                while self.update_credit >= 1.0:
+                    self.update_credit -= 1.0
+                    batch = sample_batch(self.buffer, cfg.batch_size, cfg.mix, self.space, self.rng)
+                    metrics_acc.append(self.agent.update(batch))
+        if not np.all(np.isfinite(obs)):
+            raise TrainingError("NaN or Inf in observations; stopping with the last good checkpoint")
+        self.buffer.store(obs, ag, dg, act)
+        self.agent.obs_norm.update(obs)
+        self.agent.goal_norm.update(
+            np.concatenate([ag.reshape(-1, self.space.dim), dg.reshape(-1, self.space.dim)])
+        )
+        self.episodes += n
+        self.train_successes.extend(success.tolist())
+
+    def evaluate(self, episodes: int, seed_base: int) -> dict[str, float]:
+        """Deterministic policy, coarse success (the env's own) on the final step."""
+        succ, dist = [], []
+        k = 0
+        while k < episodes:
+            envs = self.eval_envs[: min(len(self.eval_envs), episodes - k)]
+            obs = [e.reset(seed=seed_base + k + j)[0] for j, e in enumerate(envs)]
+            infos: list[dict] = [{}] * len(envs)
+            for _ in range(EPISODE_STEPS):
+                o = np.stack([x["observation"] for x in obs])
+                g = np.stack([x["desired_goal"] for x in obs])
+                a = self.agent.act(o, g)
+                steps = [e.step(a[j]) for j, e in enumerate(envs)]
+                obs = [s[0] for s in steps]
+                infos = [s[4] for s in steps]
+            for x, info in zip(obs, infos, strict=True):
+                succ.append(float(info["is_success"]))
+                coarse = self.coarse.achieved(x["observation"])
+                dist.append(float(np.linalg.norm(coarse - x["coarse_goal"])))
+            k += len(envs)
+        return {
+            "success_rate": float(np.mean(succ)),
+            "final_distance": float(np.mean(dist)),
+            "episodes": len(succ),
+        }
+
+    def run(self, progress: Callable[[Trainer, dict], None] | None = None) -> dict[str, Any]:
+        cfg = self.cfg
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        ckpt.atomic_write_json(self.run_dir / "config.json", cfg.to_json())
+        last: dict[str, Any] = {}
+        acc: list[dict[str, torch.Tensor]] = []
+        updates_at_eval, steps_at_eval, wall_at_eval = self.agent.updates, self.env_steps, self.wall
+        self._write_progress("running")
+        while self.episodes < cfg.episodes:
+            t0 = time.perf_counter()
+            self.collect_episodes(acc)
+            self.wall += time.perf_counter() - t0
+            due = self.episodes // cfg.eval_every > (self.episodes - cfg.n_envs) // cfg.eval_every
+            if due or self.episodes >= cfg.episodes:
+                last = self._evaluate_and_save(acc, updates_at_eval, steps_at_eval, wall_at_eval)
+                acc = []
+                updates_at_eval, steps_at_eval, wall_at_eval = self.agent.updates, self.env_steps, self.wall
+            if progress is not None:
+                progress(self, last)
+            self._write_progress("running", last)
+        self._write_progress("done", last)
+        return last
+
+    def _evaluate_and_save(self, acc, updates0: int, steps0: int, wall0: float) -> dict[str, Any]:
+        losses = {}
+        if acc:
+            for key in acc[0]:
+                v = torch.stack([m[key] for m in acc]).mean().item()
+                if not math.isfinite(v):
+                    raise TrainingError(f"{key} became {v}; stopping with the last good checkpoint")
+                losses[key] = v
+        t0 = time.perf_counter()
+        n_eval = self.cfg.eval_episodes
+        ev = self.evaluate(n_eval, EVAL_SEED_BASE + self.evals * n_eval)
+        self.evals += 1
+        eval_s = time.perf_counter() - t0
+        span = max(self.wall - wall0, 1e-9)
+        window = self.train_successes[-max(self.cfg.eval_every, self.cfg.n_envs) :]
+        line = {
+            "episodes": self.episodes,
+            "env_steps": self.env_steps,
+            "updates": self.agent.updates,
+            "wall_s": round(self.wall, 2),
+            "test_success": ev["success_rate"],
+            "test_final_distance": ev["final_distance"],
+            "train_success": float(np.mean(window)) if window else 0.0,
+            "updates_per_s": (self.agent.updates - updates0) / span,
+            "transitions_per_s": (self.env_steps - steps0) / span,
+            "eval_s": round(eval_s, 2),
+            **losses,
+        }
+        self.wall += eval_s
+        with open(self.run_dir / "metrics.jsonl", "a") as f:
+            f.write(json.dumps(line) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        self.save()
+        return line
+
+    def _write_progress(self, status: str, last: dict | None = None) -> None:
+        ckpt.atomic_write_json(
+            self.run_dir / "progress.json",
+            {
+                "status": status,
+                "episodes": self.episodes,
+                "total_episodes": self.cfg.episodes,
+                "env_steps": self.env_steps,
+                "updates": self.agent.updates,
+                "wall_s": round(self.wall, 2),
+                "test_success": (last or {}).get("test_success"),
+                "pid": os.getpid(),
+            },
+        )
+
+    # -- state --------------------------------------------------------------
+    def checkpoint_meta(self) -> dict[str, Any]:
+        return {
+            "env": self.cfg.env,
+            "goal_space": self.space.name,
+            "relabel": self.cfg.relabel,
+            "preset": self.cfg.preset,
+            "hidden": self.cfg.hidden,
+            "layers": self.cfg.layers,
+            "obs_dim": self.space.obs_dim,
+            "goal_dim": self.space.dim,
+            "act_dim": 4,
+            "clip_obs": self.cfg.clip_obs,
+            "amp": self.cfg.amp,
+            "episodes": self.episodes,
+            "env_steps": self.env_steps,
+            "updates": self.agent.updates,
+            "config": self.cfg.to_json(),
+            "versions": versions(),
+        }
+
+    def save(self) -> None:
+        a = self.agent
+        tensors = {**ckpt.module_arrays("actor", a.actor), **ckpt.module_arrays("critic", a.critic)}
+        for name, norm in (("obs_norm", a.obs_norm), ("goal_norm", a.goal_norm)):
+            tensors.update({f"{name}.{k}": v for k, v in norm.state().items()})
+        state = {
+            **ckpt.module_arrays("actor_target", a.actor_target),
+            **ckpt.module_arrays("critic_target", a.critic_target),
+        }
+        for name, opt in a.optimizers().items():
+            state.update(optimizer_arrays(name, opt))
+        state.update({f"replay.{k}": v for k, v in self.buffer.state().items()})
+        counters = {
+            "episodes": self.episodes,
+            "env_steps": self.env_steps,
+            "wall": self.wall,
+            "update_credit": self.update_credit,
+            "updates": a.updates,
+            "evals": self.evals,
+            "first_reset": self.first_reset,
+            "train_successes": self.train_successes[-1000:],
+            "rng": self.rng.bit_generator.state,
+            "env_rngs": [e.unwrapped.np_random.bit_generator.state for e in self.envs],
+        }
+        # Resume state first: a checkpoint is never newer than the state that continues it.
+        ckpt.write_tensor_dir(self.run_dir / "resume", state, {"counters": counters})
+        ckpt.write_tensor_dir(self.run_dir / "checkpoint", tensors, self.checkpoint_meta())
+
+    def load_resume(self) -> None:
+        tensors, _ = ckpt.read_tensor_dir(ckpt.resolve_checkpoint(self.run_dir / "checkpoint"))
+        state, meta = ckpt.read_tensor_dir(ckpt.resolve_checkpoint(self.run_dir / "resume"))
+        a = self.agent
+        src = str(self.run_dir)
+        for name in ("actor", "critic"):
+            ckpt.load_module(name, getattr(a, name), tensors, src)
+        for name in ("actor_target", "critic_target"):
+            ckpt.load_module(name, getattr(a, name), state, src)
+        for name, norm in (("obs_norm", a.obs_norm), ("goal_norm", a.goal_norm)):
+            norm.load_state({k: tensors[f"{name}.{k}"] for k in ("count", "sum", "sumsq")})
+        for name, opt in a.optimizers().items():
+            load_optimizer_arrays(name, opt, state)
+        self.buffer.load_state({k[len("replay.") :]: v for k, v in state.items() if k.startswith("replay.")})
+        c = meta["counters"]
+        self.episodes, self.env_steps, self.wall = c["episodes"], c["env_steps"], c["wall"]
+        self.update_credit, a.updates, self.evals = c["update_credit"], c["updates"], c["evals"]
+        self.first_reset, self.train_successes = c["first_reset"], list(c["train_successes"])
+        self.rng.bit_generator.state = c["rng"]
+        for e, s in zip(self.envs, c["env_rngs"], strict=True):
+            e.unwrapped.np_random.bit_generator.state = s
+        truncate_metrics(self.run_dir / "metrics.jsonl", self.episodes)
+
+
+def optimizer_arrays(prefix: str, opt: torch.optim.Optimizer) -> dict[str, np.ndarray]:
+    out = {}
+    for i, st in opt.state_dict()["state"].items():
+        for k, v in st.items():
+            out[f"{prefix}.{i}.{k}"] = v.detach().float().cpu().numpy().reshape(v.shape)
+    return out
+
+
+def load_optimizer_arrays(prefix: str, opt: torch.optim.Optimizer, state: dict[str, np.ndarray]) -> None:
+    sd = opt.state_dict()
+    new_state: dict[int, dict[str, torch.Tensor]] = {}
+    for key, arr in state.items():
+        if not key.startswith(prefix + "."):
+            continue
+        _, i, k = key.split(".", 2)
+        new_state.setdefault(int(i), {})[k] = torch.from_numpy(np.array(arr))
+    sd["state"] = new_state
+    opt.load_state_dict(sd)
+
+
+def truncate_metrics(path: Path, episodes: int) -> None:
+    """Drop metric lines written after the state a run resumes from."""
+    if not path.exists():
+        return
+    keep = [
+        ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["episodes"] <= episodes
+    ]
+    ckpt.atomic_write_bytes(path, ("\n".join(keep) + "\n" if keep else "").encode())
+
+
+def load_weights_into(agent: DDPG, path: Path, space: GoalSpace) -> None:
+    """Start from a trained agent (transfer). Goal dims must match the new space."""
+    directory = ckpt.resolve_checkpoint(path)
+    tensors, meta = ckpt.read_tensor_dir(directory)
+    if meta.get("goal_dim") != space.dim or meta.get("obs_dim") != space.obs_dim:
+        raise ckpt.CheckpointError(
+            f"{directory}: trained on {meta.get('env')}/{meta.get('goal_space')} "
+            f"(goal_dim {meta.get('goal_dim')}), which cannot start {space.env}/{space.name} "
+            f"(goal_dim {space.dim})"
+        )
+    for name in ("actor", "critic"):
+        ckpt.load_module(name, getattr(agent, name), tensors, str(directory))
+    agent.actor_target.load_state_dict(agent.actor.state_dict())
+    agent.critic_target.load_state_dict(agent.critic.state_dict())
+    for name, norm in (("obs_norm", agent.obs_norm), ("goal_norm", agent.goal_norm)):
+        norm.load_state({k: tensors[f"{name}.{k}"] for k in ("count", "sum", "sumsq")})
+
+
+def resume_config(run_dir: Path) -> TrainConfig:
+    file = Path(run_dir) / "config.json"
+    if not file.is_file():
+        raise ckpt.CheckpointError(f"{file}: missing; is {run_dir} a run directory?")
+    try:
+        return TrainConfig.from_json(json.loads(file.read_text()))
+    except (json.JSONDecodeError, TypeError) as e:
+        raise ckpt.CheckpointError(f"{file}: not a valid config ({e})") from None

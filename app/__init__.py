@@ -1,0 +1,1 @@
+"""ProtoGE Lab: the viser server, background jobs and the `protoge` command line."""

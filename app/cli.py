@@ -1,0 +1,135 @@
+"""`protoge`: train, eval and the lab from the command line."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+from agent.config import PRESETS, RELABEL_STRATEGIES, TrainConfig, preset
+
+_OVERRIDABLE = [
+    f
+    for f in dataclasses.fields(TrainConfig)
+    if f.name not in ("env", "goal", "relabel", "seed", "preset", "episodes", "extra")
+]
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train an agent (DDPG + HER) in a run directory")
+    p.add_argument("--env", default="push")
+    p.add_argument(
+        "--goal", default="objgrip", help="training goal space (obj, objgrip, all, obj-0.03, grip)"
+    )
+    p.add_argument("--relabel", default="futureactual", choices=RELABEL_STRATEGIES)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--preset", default="cpu", choices=PRESETS)
+    p.add_argument("--episodes", type=int, default=None, help="total training episodes")
+    p.add_argument(
+        "--out", type=Path, default=None, help="run directory (default runs/ENV-GOAL-RELABEL-sSEED)"
+    )
+    p.add_argument("--init", type=Path, default=None, help="start from this trained checkpoint (transfer)")
+    p.add_argument("--resume", type=Path, default=None, help="continue the stopped run in this directory")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (for background jobs)")
+    for f in _OVERRIDABLE:
+        flag = "--" + f.name.replace("_", "-")
+        kind = type(f.default) if f.default is not dataclasses.MISSING else str
+        p.add_argument(flag, type=kind, default=None, help=f"override the preset's {f.name}")
+
+
+def _train(args: argparse.Namespace) -> int:
+    from agent.train import Trainer, resume_config
+
+    overrides = {f.name: getattr(args, f.name) for f in _OVERRIDABLE if getattr(args, f.name) is not None}
+    if args.resume is not None:
+        cfg = resume_config(args.resume)
+        changes = dict(overrides)
+        if args.episodes is not None:
+            changes["episodes"] = args.episodes
+        if changes:
+            cfg = dataclasses.replace(cfg, **changes)
+        run_dir = args.resume
+    else:
+        if args.episodes is not None:
+            overrides["episodes"] = args.episodes
+        extra = {"init": str(args.init)} if args.init else {}
+        cfg = preset(
+            args.preset,
+            args.env,
+            goal=args.goal,
+            relabel=args.relabel,
+            seed=args.seed,
+            extra=extra,
+            **overrides,
+        )
+        run_dir = args.out or Path("runs") / f"{cfg.env}-{cfg.goal}-{cfg.relabel}-s{cfg.seed}"
+        if (run_dir / "checkpoint").exists() or (run_dir / "resume").exists():
+            print(
+                f"error: {run_dir} already holds a run; use --resume {run_dir} or another --out",
+                file=sys.stderr,
+            )
+            return 2
+    trainer = Trainer(cfg, run_dir, init=args.init if args.resume is None else None)
+    if args.resume is not None:
+        trainer.load_resume()
+    bar = None
+    if not args.no_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=cfg.episodes,
+            initial=trainer.episodes,
+            unit="ep",
+            dynamic_ncols=True,
+            desc=f"{cfg.env}/{cfg.goal}/{cfg.relabel}",
+        )
+
+    def progress(t: Trainer, last: dict) -> None:
+        if bar is not None:
+            bar.update(t.episodes - bar.n)
+            if last:
+                bar.set_postfix(
+                    test=f"{last['test_success']:.2f}",
+                    train=f"{last['train_success']:.2f}",
+                    upd_s=f"{last['updates_per_s']:.1f}",
+                    steps=t.env_steps,
+                )
+
+    last = trainer.run(progress)
+    if bar is not None:
+        bar.close()
+    print(json.dumps({"run_dir": str(run_dir), **last}))
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from agent.evaluate import evaluate_policy
+    from agent.policy import load_policy
+
+    result = evaluate_policy(load_policy(args.path), args.episodes, args.seed)
+    print(json.dumps(result))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="protoge", description=__doc__)
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    _add_train(sub)
+    p = sub.add_parser("eval", help="coarse-space success of a checkpoint on the unmodified env")
+    p.add_argument("path", type=Path, help="run directory or checkpoint directory")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seed", type=int, default=123)
+    args = parser.parse_args(argv)
+    from agent.checkpoint import CheckpointError
+
+    try:
+        return {"train": _train, "eval": _eval}[args.cmd](args)
+    except (CheckpointError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,163 @@
+"""Training loop, checkpoints, resume and load_policy on real (small) Fetch runs."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from agent.checkpoint import WEIGHTS, CheckpointError
+from agent.config import cpu
+from agent.envs import make_env
+from agent.evaluate import evaluate_policy
+from agent.policy import load_policy
+from agent.train import Trainer
+
+
+def tiny(env="reach", goal="grip", **kw):
+    base = dict(
+        goal=goal,
+        n_envs=2,
+        hidden=32,
+        batch_size=64,
+        episodes=8,
+        eval_every=4,
+        eval_episodes=2,
+        warmup_transitions=100,
+        amp="none",
+        threads=1,
+    )
+    return cpu(env, **{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory):
+    run = tmp_path_factory.mktemp("run")
+    Trainer(tiny("push", "objgrip"), run).run()
+    return run
+
+
+def test_run_directory_layout(trained_run):
+    assert (trained_run / "config.json").is_file()
+    lines = [json.loads(x) for x in (trained_run / "metrics.jsonl").read_text().splitlines()]
+    assert [m["episodes"] for m in lines] == [4, 8]
+    for key in ("env_steps", "updates", "wall_s", "test_success", "train_success", "critic_loss"):
+        assert key in lines[-1]
+    meta = json.loads((trained_run / "checkpoint" / "meta.json").read_text())
+    assert meta["env"] == "push" and meta["goal_space"] == "objgrip"
+    assert "torch" in meta["versions"]
+    assert not list(trained_run.rglob("*.pt")) and not list(trained_run.rglob("*.pkl"))
+
+
+def test_checkpoint_round_trip_gives_the_same_actions(trained_run):
+    cfg = tiny("push", "objgrip")
+    policy = load_policy(trained_run)
+    env = make_env("push")
+    obs, _ = env.reset(seed=5)
+    # The policy applies the Protoge itself: the trainer's agent sees the fine goal.
+    t2 = Trainer(cfg, trained_run)
+    t2.load_resume()
+    fine_goal = t2.space.protoge(obs["desired_goal"])
+    a_agent = t2.agent.act(obs["observation"][None], fine_goal[None])[0]
+    np.testing.assert_allclose(policy(obs), a_agent, atol=1e-5)  # float64 vs float32 normalizing
+    batched = {k: np.stack([obs[k], obs[k]]) for k in ("observation", "desired_goal")}
+    assert policy(batched).shape == (2, 4)
+    # It drives the unmodified gymnasium env directly.
+    for _ in range(3):
+        obs, *_ = env.step(policy(obs))
+
+
+def test_resume_equals_an_uninterrupted_run(tmp_path):
+    straight = Trainer(tiny(episodes=12), tmp_path / "a")
+    straight.run()
+    first = Trainer(tiny(episodes=4), tmp_path / "b")
+    first.run()
+    second = Trainer(tiny(episodes=12), tmp_path / "b")
+    second.load_resume()
+    assert second.episodes == 4 and second.agent.updates == first.agent.updates
+    second.run()
+    for p, q in zip(straight.agent.actor.parameters(), second.agent.actor.parameters(), strict=True):
+        torch.testing.assert_close(p, q, rtol=0, atol=0)
+    for p, q in zip(
+        straight.agent.critic_target.parameters(), second.agent.critic_target.parameters(), strict=True
+    ):
+        torch.testing.assert_close(p, q, rtol=0, atol=0)
+    a = [json.loads(x) for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
+    b = [json.loads(x) for x in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
+    assert [m["test_success"] for m in a] == [m["test_success"] for m in b]
+    assert [m["critic_loss"] for m in a] == [m["critic_loss"] for m in b]
+
+
+def _copy_checkpoint(src, dst):
+    import shutil
+
+    shutil.copytree(src / "checkpoint", dst)
+    return dst
+
+
+def test_corrupt_checkpoints_are_refused(trained_run, tmp_path):
+    d = _copy_checkpoint(trained_run, tmp_path / "truncated")
+    data = (d / WEIGHTS).read_bytes()
+    (d / WEIGHTS).write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="weights.safetensors.*SHA-256"):
+        load_policy(d)
+
+    d = _copy_checkpoint(trained_run, tmp_path / "flipped")
+    data = bytearray((d / WEIGHTS).read_bytes())
+    data[len(data) // 2] ^= 0x01
+    (d / WEIGHTS).write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="SHA-256"):
+        load_policy(d)
+
+    d = _copy_checkpoint(trained_run, tmp_path / "badjson")
+    (d / "meta.json").write_text("{not json")
+    with pytest.raises(CheckpointError, match="meta.json.*not valid JSON"):
+        load_policy(d)
+
+    d = _copy_checkpoint(trained_run, tmp_path / "foreign")
+    (d / "meta.json").write_text(json.dumps({"format": "something-else"}))
+    with pytest.raises(CheckpointError, match="not a ProtoGE checkpoint"):
+        load_policy(d)
+
+    d = _copy_checkpoint(trained_run, tmp_path / "wrongenv")
+    meta = json.loads((d / "meta.json").read_text())
+    meta["env"] = "reach"
+    (d / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="meta.json"):
+        load_policy(d)
+
+    with pytest.raises(CheckpointError, match="no such file"):
+        load_policy(tmp_path / "missing")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(CheckpointError, match="not a checkpoint"):
+        load_policy(tmp_path / "empty")
+
+
+def test_transfer_init_checks_goal_dims(trained_run, tmp_path):
+    t = Trainer(tiny("pushandreach", "objgrip", episodes=2, eval_every=2), tmp_path / "t", init=trained_run)
+    p = load_policy(trained_run)
+    for a, b in zip(t.agent.actor.parameters(), p.actor.parameters(), strict=True):
+        torch.testing.assert_close(a, b)
+    with pytest.raises(CheckpointError, match="cannot start"):
+        Trainer(tiny("reach", "grip"), tmp_path / "u", init=trained_run)
+
+
+def test_reach_learns(tmp_path):
+    """Behaviour test: FetchReach to >= 0.9 coarse success on a small fixed budget."""
+    cfg = cpu(
+        "reach",
+        goal="grip",
+        relabel="futureactual",
+        seed=0,
+        n_envs=4,
+        hidden=128,
+        batch_size=256,
+        episodes=100,
+        eval_every=100,
+        eval_episodes=10,
+        warmup_transitions=400,
+        threads=1,
+    )
+    Trainer(cfg, tmp_path / "reach").run()
+    result = evaluate_policy(load_policy(tmp_path / "reach"), episodes=50, seed=77)
+    assert result["success_rate"] >= 0.9, result
