@@ -113,6 +113,32 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _lab(args: argparse.Namespace) -> int:
+    import time
+
+    from app.server import Lab
+
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(
+            f"warning: binding {args.host}: anyone who can reach this address can run jobs on this machine",
+            file=sys.stderr,
+        )
+    lab = Lab(host=args.host, port=args.port, runs_dir=args.runs)
+    agents = lab.agents.list()
+    default = "push-objgrip-futureactual"
+    print(
+        f"ProtoGE Lab at {lab.url}  (agents: {len(agents)}; default: "
+        f"{default if default in agents else 'none found'}; Ctrl+C stops)",
+        flush=True,
+    )
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        lab.stop()
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="protoge", description=__doc__)
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -121,11 +147,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("path", type=Path, help="run directory or checkpoint directory")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=123)
+    p = sub.add_parser("lab", help="start the browser lab (viser server)")
+    p.add_argument(
+        "--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)"
+    )
+    p.add_argument("--port", type=int, default=8080)
+    p.add_argument("--runs", type=Path, default=Path("runs"), help="run directory for jobs and agents")
     args = parser.parse_args(argv)
     from agent.checkpoint import CheckpointError
 
     try:
-        return {"train": _train, "eval": _eval}[args.cmd](args)
+        return {"train": _train, "eval": _eval, "lab": _lab}[args.cmd](args)
     except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

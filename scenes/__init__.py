@@ -1,0 +1,1 @@
+"""MuJoCo scenes in viser: model conversion, per-frame poses, ProtoGE markers."""
