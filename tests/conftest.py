@@ -1,0 +1,65 @@
+"""Shared fixtures: a tiny trained checkpoint and a headless lab."""
+
+import socket
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+from agent.config import cpu
+from agent.train import Trainer
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoints(tmp_path_factory):
+    """A checkpoints dir with one tiny (barely trained) agent per env the tests play."""
+    root = tmp_path_factory.mktemp("checkpoints")
+    for env, goal in (("push", "objgrip"), ("pushandreach", "all")):
+        cfg = cpu(
+            env,
+            goal=goal,
+            n_envs=2,
+            hidden=16,
+            batch_size=32,
+            episodes=2,
+            eval_every=2,
+            eval_episodes=1,
+            warmup_transitions=100,
+            threads=1,
+        )
+        run = tmp_path_factory.mktemp(f"run-{env}")
+        Trainer(cfg, run).run()
+        (run / "checkpoint").rename(root / f"{env}-{goal}-futureactual")
+    return root
+
+
+class HeadlessClient:
+    """Stands in for a browser tab: the server's own scene and GUI APIs."""
+
+    def __init__(self, server):
+        self.gui = server.gui
+        self.scene = server.scene
+        self.client_id = -1
+        self.camera = SimpleNamespace(position=None, look_at=None, up_direction=None)
+        self._server = server
+
+    def atomic(self):
+        return self._server.atomic()
+
+
+def wait_for(predicate, timeout=60.0, interval=0.05):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(interval)
+    return False

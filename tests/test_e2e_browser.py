@@ -1,0 +1,79 @@
+"""End to end in real headless Chromium (Debian's /usr/bin/chromium, driven by Playwright).
+
+Set PROTOGE_SCREENSHOT_DIR=docs to refresh the README's screenshots from this test.
+"""
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.server import Lab
+from tests.conftest import REPO, free_port, wait_for
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+FLAGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+]
+
+if not Path(CHROMIUM).exists():
+    if os.environ.get("CI"):
+        raise RuntimeError("CI needs Debian's chromium for the browser test (.ci/run installs it)")
+    pytest.skip("chromium not installed (apt-get install -y chromium)", allow_module_level=True)
+
+
+def test_click_a_goal_and_play_in_chromium(tmp_path):
+    from PIL import Image
+    from playwright.sync_api import sync_playwright
+
+    lab = Lab(port=free_port(), runs_dir=tmp_path / "runs", checkpoints_dir=REPO / "checkpoints")
+    shots = Path(os.environ.get("PROTOGE_SCREENSHOT_DIR", tmp_path))
+    profile = tempfile.mkdtemp(prefix="chromium-profile-")
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch_persistent_context(
+                profile,
+                executable_path=CHROMIUM,
+                headless=True,
+                args=FLAGS,
+                viewport={"width": 1280, "height": 800},
+            )
+            page = browser.new_page()
+            page.goto(lab.url)
+            page.wait_for_selector("canvas", timeout=60_000)
+            page.get_by_text("Goal space: OBJGRIP").first.wait_for(timeout=60_000)
+            assert wait_for(lambda: lab.sessions and next(iter(lab.sessions.values())).sim is not None, 30)
+            session = next(iter(lab.sessions.values()))
+            session.wait_idle()
+            page.wait_for_timeout(1500)  # let WebGL draw the meshes
+            page.screenshot(path=str(shots / "lab-start.png"))
+            pixels = np.asarray(Image.open(shots / "lab-start.png").convert("L"), dtype=np.float64)
+            scene_part = pixels[100:700, 300:850]  # left of the GUI panel: the 3-D view
+            assert scene_part.std() > 20, "the WebGL canvas looks blank"
+
+            # The camera looks at the table centre: a click there sets the goal.
+            page.mouse.click(640, 400)
+            page.get_by_text("goal [1.3").first.wait_for(timeout=30_000)
+            goal = session.sim.goal
+            assert abs(goal[0] - 1.3) < 0.03 and abs(goal[1] - 0.75) < 0.03
+            page.get_by_role("button", name="Play").click()
+            page.get_by_text("Final:").first.wait_for(timeout=60_000)
+            label = page.get_by_text("Final:").first.inner_text()
+            assert ("success" in label) or ("failure" in label)
+            assert ("success" in label) == session.rollout.final_success
+            page.screenshot(path=str(shots / "lab-rollout.png"))
+            browser.close()
+    finally:
+        lab.stop()
+        shutil.rmtree(profile, ignore_errors=True)

@@ -1,0 +1,84 @@
+"""Scene conversion on the real Fetch models, and the markers' placement."""
+
+import mujoco
+import numpy as np
+import pytest
+import viser
+
+from agent.envs import make_env
+from agent.goals import goal_space
+from scenes.convert import body_meshes, body_poses, visual_geoms
+from scenes.markers import GoalMarkers, protoge_positions, protoge_readout
+
+
+@pytest.mark.parametrize("env", ["push", "pickandplace", "slide", "reach", "pushandreach"])
+def test_every_visual_geom_is_converted_and_no_crosshair(env):
+    model = make_env(env).unwrapped.model
+    visual = visual_geoms(model)
+    mocap_geoms = [g for g in range(model.ngeom) if model.body_mocapid[model.geom_bodyid[g]] >= 0]
+    assert mocap_geoms, "Fetch drives its gripper with a mocap crosshair"
+    assert not set(mocap_geoms) & set(visual)
+    assert len(visual) == model.ngeom - len(mocap_geoms)  # nothing else is dropped
+    bodies = body_meshes(model)
+    assert sum(b.geom_count for b in bodies) == len(visual)
+    names = {b.name for b in bodies}
+    assert "table0" in names and "robot0:gripper_link" in names
+    assert ("object0" in names) == (env != "reach")
+    for b in bodies:
+        assert len(b.mesh.faces) > 0 and b.mesh.visual.vertex_colors.shape[0] == len(b.mesh.vertices)
+
+
+def test_box_colour_and_poses_follow_mjdata():
+    e = make_env("push")
+    e.reset(seed=0)
+    model, data = e.unwrapped.model, e.unwrapped.data
+    bodies = body_meshes(model)
+    obj = next(b for b in bodies if b.name == "object0")
+    # The box is a 5 cm cube; its mesh is in the body frame, centred at 0.
+    np.testing.assert_allclose(obj.mesh.extents, [0.05, 0.05, 0.05], atol=1e-9)
+    ids = np.array([b.body_id for b in bodies])
+    before = body_poses(data, ids)
+    for _ in range(5):
+        e.step(np.array([1.0, 0.0, 0.0, 0.0]))
+    after = body_poses(data, ids)
+    gripper = [i for i, b in enumerate(bodies) if b.name == "robot0:gripper_link"][0]
+    assert after[gripper, 0] > before[gripper, 0] + 0.02  # the gripper moved along +x
+    table = [i for i, b in enumerate(bodies) if b.name == "table0"][0]
+    np.testing.assert_allclose(after[table], before[table])
+    site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "object0")
+    np.testing.assert_allclose(after[[b.name for b in bodies].index("object0"), :3], data.site_xpos[site])
+
+
+def test_protoge_positions_and_readout():
+    g = np.array([1.3, 0.7, 0.425])
+    og = goal_space("push", "objgrip")
+    np.testing.assert_allclose(protoge_positions(og, og.protoge(g))["gripper"], g + [0, 0, 0.05])
+    al = goal_space("push", "all")
+    pos = protoge_positions(al, al.protoge(g))
+    np.testing.assert_allclose(pos["object"], g)
+    np.testing.assert_allclose(pos["gripper"], g + [0, 0, 0.05])
+    assert "velocities" in protoge_readout(al, al.protoge(g))
+    assert protoge_readout(og, og.protoge(g)) == ""
+
+
+def test_markers_sit_at_the_goal_and_the_protoge():
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        m = GoalMarkers(server.scene)
+        space = goal_space("push", "objgrip")
+        g = np.array([1.35, 0.8, 0.425])
+        m.show_goal(space, g, space.protoge(g))
+        assert m.goal.visible and m.ghost.visible and not m.goal2.visible
+        np.testing.assert_allclose(m.goal.position, g)
+        np.testing.assert_allclose(m.ghost.position, g + [0, 0, 0.05])
+        m.show_path(np.array([[1.2, 0.7, 0.425], [1.25, 0.72, 0.425], [1.3, 0.75, 0.425]]))
+        assert m.path is not None
+        m.show_path(None)
+        assert m.path is None
+        par = goal_space("pushandreach", "objgrip")
+        g6 = np.array([1.35, 0.8, 0.425, 1.3, 0.7, 0.6])
+        m.show_goal(par, g6, par.protoge(g6))
+        assert m.goal2.visible
+        np.testing.assert_allclose(m.goal2.position, g6[3:])
+    finally:
+        server.stop()

@@ -1,0 +1,169 @@
+"""The lab's handlers without a browser: goals, rollouts, jobs, several sessions."""
+
+import json
+
+import numpy as np
+import pytest
+
+from app.jobs import JobSpec, safe_child
+from app.server import Lab, Session
+from tests.conftest import HeadlessClient, free_port, wait_for
+
+TINY = (
+    "--hidden",
+    "16",
+    "--batch-size",
+    "32",
+    "--eval-every",
+    "2",
+    "--eval-episodes",
+    "1",
+    "--warmup-transitions",
+    "100",
+    "--n-envs",
+    "2",
+)
+
+
+@pytest.fixture
+def lab(tmp_path, tiny_checkpoints):
+    lab = Lab(port=free_port(), runs_dir=tmp_path / "runs", checkpoints_dir=tiny_checkpoints)
+    yield lab
+    lab.stop()
+
+
+def session(lab) -> Session:
+    s = Session(lab, HeadlessClient(lab.server))
+    s.wait_idle()
+    return s
+
+
+def test_session_starts_on_the_default_agent(lab):
+    s = session(lab)
+    try:
+        assert s.sim.env_name == "push" and s.policy is not None
+        assert "OBJGRIP" in s.space_md.content
+        assert len(s.body_handles) == len(lab.scenes.get("push").bodies)
+    finally:
+        s.close()
+
+
+def test_set_goal_roll_out_and_refuse_bad_goals(lab):
+    s = session(lab)
+    try:
+        s.enqueue("set_goal", np.array([1.3, 0.75, s.sim.low[2]]))
+        s.wait_idle()
+        np.testing.assert_allclose(s.sim.goal, [1.3, 0.75, s.sim.low[2]])
+        np.testing.assert_allclose(s.markers.goal.position, s.sim.goal)
+        np.testing.assert_allclose(s.markers.ghost.position, s.sim.goal + [0, 0, 0.05])
+        s.enqueue("set_goal", np.array([3.0, 0.75, s.sim.low[2]]))  # off the table
+        s.wait_idle()
+        assert "Refused" in s.message.content and "outside" in s.message.content
+        np.testing.assert_allclose(s.sim.goal, [1.3, 0.75, s.sim.low[2]])  # the old goal stays
+        s.speed.value = 4.0
+        s.enqueue("play")
+        s.wait_idle()
+        assert s.rollout is not None and s.rollout.poses.shape[0] == 51
+        assert wait_for(lambda: "Final:" in s.result.content, timeout=30)
+        final = "success" if s.rollout.final_success else "failure"
+        assert final in s.result.content
+        s.enqueue("reset", 42)
+        s.wait_idle()
+        assert s.sim.seed == 42 and s.rollout is None
+    finally:
+        s.close()
+
+
+def test_scene_click_sets_a_goal_on_the_table(lab):
+    s = session(lab)
+    try:
+        from types import SimpleNamespace
+
+        z = s.sim.low[2]
+        event = SimpleNamespace(ray_origin=(1.3, 0.75, 2.0), ray_direction=(0.0, 0.0, -1.0))
+        s._on_scene_click(event)
+        s.wait_idle()
+        np.testing.assert_allclose(s.sim.goal, [1.3, 0.75, z])
+        s._on_scene_click(SimpleNamespace(ray_origin=(1.3, 0.75, 2.0), ray_direction=(0.0, 0.0, 1.0)))
+        assert "Refused" in s.message.content
+    finally:
+        s.close()
+
+
+def test_two_sessions_do_not_share_goals(lab):
+    a, b = session(lab), session(lab)
+    try:
+        a.enqueue("set_goal", np.array([1.25, 0.7, a.sim.low[2]]))
+        b.enqueue("set_goal", np.array([1.45, 0.85, b.sim.low[2]]))
+        a.wait_idle()
+        b.wait_idle()
+        assert a.sim is not b.sim
+        np.testing.assert_allclose(a.sim.goal[:2], [1.25, 0.7])
+        np.testing.assert_allclose(b.sim.goal[:2], [1.45, 0.85])
+    finally:
+        a.close()
+        b.close()
+    assert wait_for(lambda: not a.worker.is_alive() and not a.player.is_alive(), 5)  # nothing leaks
+
+
+def test_switching_env_to_pushandreach_shows_both_targets(lab):
+    s = session(lab)
+    try:
+        s.enqueue("load_env", "pushandreach", None)
+        s.wait_idle()
+        assert s.sim.coarse.dim == 6 and s.policy is not None and s.policy.space.name == "all"
+        assert s.markers.goal2.visible and s.markers.readout.visible
+    finally:
+        s.close()
+
+
+def test_jobs_run_list_and_cancel(lab):
+    name = lab.jobs.launch(JobSpec(env="reach", goal="grip", episodes=4, extra_args=TINY))
+    assert wait_for(lambda: lab.jobs.list()[0].status == "done", timeout=120), lab.jobs.list()[0]
+    job = lab.jobs.list()[0]
+    assert job.name == name and job.metrics and job.fraction == 1.0
+    assert f"runs/{name}" in lab.agent_names("reach")  # a finished job's agent is playable
+
+    long = lab.jobs.launch(JobSpec(env="reach", goal="grip", episodes=5000, extra_args=TINY))
+    assert wait_for(lambda: any(j.name == long and j.status == "running" for j in lab.jobs.list()), 30)
+    lab.jobs.cancel(long)
+    assert wait_for(lambda: {j.name: j.status for j in lab.jobs.list()}[long] == "cancelled", 30)
+
+
+def test_job_parameters_are_validated(lab):
+    with pytest.raises(ValueError, match="unknown env"):
+        lab.jobs.launch(JobSpec(env="mars"))
+    with pytest.raises(ValueError, match="episodes"):
+        lab.jobs.launch(JobSpec(episodes=10**9))
+    with pytest.raises(ValueError, match="valid"):
+        lab.jobs.launch(JobSpec(env="push", goal="fancy"))
+    with pytest.raises(ValueError):
+        lab.jobs.launch(JobSpec(env="pushandreach", init="../../etc"))
+    assert not lab.runs_dir.exists() or not any(lab.runs_dir.iterdir())  # nothing was started
+
+
+def test_a_crashing_job_reports_its_error(lab, tmp_path):
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "meta.json").write_text(
+        json.dumps({"format": "protoge-checkpoint/1", "tensors": {}, "sha256": "0"})
+    )
+    (bad / "weights.safetensors").write_bytes(b"junk")
+    lab.agents.checkpoints_dir = tmp_path  # the job's source checkpoint is corrupt
+    name = lab.jobs.launch(
+        JobSpec(env="pushandreach", goal="objgrip", episodes=2, init="bad", extra_args=TINY)
+    )
+    assert wait_for(lambda: {j.name: j.status for j in lab.jobs.list()}[name] == "failed", 60)
+    job = {j.name: j for j in lab.jobs.list()}[name]
+    assert "SHA-256" in job.error
+
+
+def test_safe_child_refuses_escapes(tmp_path):
+    (tmp_path / "ok").mkdir()
+    assert safe_child(tmp_path, "ok") == (tmp_path / "ok").resolve()
+    for name in ("..", "../x", "/etc", "a/b", ""):
+        with pytest.raises(ValueError):
+            safe_child(tmp_path, name)
+    (tmp_path / "link").symlink_to("/etc")
+    with pytest.raises(ValueError, match="outside"):
+        safe_child(tmp_path, "link")
