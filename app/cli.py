@@ -113,6 +113,24 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plot(args: argparse.Namespace) -> int:
+    from app.plot import plot
+
+    summary = plot(args.runs, args.out, args.title)
+    print(json.dumps({"out": str(args.out), "curves": summary}))
+    return 0
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from app.sweep import load_spec, run_sweep
+
+    groups = load_spec(args.spec)
+    n = sum(len(g) for g in groups)
+    print(f"sweep {args.spec}: {n} runs in {len(groups)} group(s), backend {args.backend}", file=sys.stderr)
+    results = run_sweep(groups, args.backend, args.workers, args.address)
+    return 0 if all(r["status"].startswith("done") for r in results) else 1
+
+
 def _lab(args: argparse.Namespace) -> int:
     import time
 
@@ -147,6 +165,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("path", type=Path, help="run directory or checkpoint directory")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=123)
+    p = sub.add_parser("plot", help="learning curves (coarse test success vs episodes) of run directories")
+    p.add_argument("runs", type=Path, nargs="+")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--title", default=None)
+    p = sub.add_parser("sweep", help="run a grid of training runs (local process pool or Ray)")
+    p.add_argument("spec", type=Path, help="JSON sweep spec (see experiments/)")
+    p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument("--workers", type=int, default=None, help="runs at once (default: CPU count)")
+    p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
     p = sub.add_parser("lab", help="start the browser lab (viser server)")
     p.add_argument(
         "--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)"
@@ -157,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     from agent.checkpoint import CheckpointError
 
     try:
-        return {"train": _train, "eval": _eval, "lab": _lab}[args.cmd](args)
+        return {"train": _train, "eval": _eval, "plot": _plot, "sweep": _sweep, "lab": _lab}[args.cmd](args)
     except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -31,7 +31,7 @@ from scenes.markers import GoalMarkers
 log = logging.getLogger("protoge.lab")
 DEFAULT_AGENT = "push-objgrip-futureactual"
 FPS = 25.0  # Fetch steps are 0.04 s, so speed 1x plays 25 steps per second
-CAMERA = {"position": (2.35, 0.75, 1.15), "look_at": (1.3, 0.75, 0.42)}
+CAMERA = {"position": (2.15, 0.05, 1.05), "look_at": (1.3, 0.75, 0.425)}
 
 
 @dataclass(frozen=True)

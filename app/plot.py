@@ -1,0 +1,82 @@
+"""Learning curves from run directories: coarse test success vs episodes, by config."""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from agent.labels import paper_label
+
+
+def run_label(config: dict) -> str:
+    label = paper_label(config["env"], config["goal"], config["relabel"])
+    if config.get("extra", {}).get("init"):
+        label += " (transfer)"
+    return f"{config['env']} {label}"
+
+
+def load_curves(run_dirs: list[Path]) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+    """label -> [(episodes, test_success)] per run (seed)."""
+    groups: dict[str, list[tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
+    for d in run_dirs:
+        d = Path(d)
+        try:
+            config = json.loads((d / "config.json").read_text())
+            lines = [json.loads(x) for x in (d / "metrics.jsonl").read_text().splitlines() if x.strip()]
+        except (OSError, ValueError, KeyError) as e:
+            raise ValueError(f"{d}: not a run directory with config.json and metrics.jsonl ({e})") from None
+        if lines:
+            groups[run_label(config)].append(
+                (np.array([m["episodes"] for m in lines]), np.array([m["test_success"] for m in lines]))
+            )
+    return dict(groups)
+
+
+def episodes_to(curve: tuple[np.ndarray, np.ndarray], level: float) -> int | None:
+    """First evaluated episode count at which test success reached `level`."""
+    x, y = curve
+    hit = np.nonzero(y >= level)[0]
+    return int(x[hit[0]]) if hit.size else None
+
+
+def plot(run_dirs: list[Path], out: Path, title: str | None = None) -> dict[str, dict]:
+    """Mean and min/max band over seeds per label; returns a summary per label."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = load_curves(run_dirs)
+    if not groups:
+        raise ValueError("no metrics to plot in the given run directories")
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    summary = {}
+    for label, curves in sorted(groups.items()):
+        n = min(len(x) for x, _ in curves)
+        x = curves[0][0][:n]
+        ys = np.stack([y[:n] for _, y in curves])
+        ax.plot(x, ys.mean(0), label=f"{label} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")
+        if len(curves) > 1:
+            ax.fill_between(x, ys.min(0), ys.max(0), alpha=0.2)
+        summary[label] = {
+            "seeds": len(curves),
+            "episodes_to_0.5": [episodes_to(c, 0.5) for c in curves],
+            "episodes_to_0.9": [episodes_to(c, 0.9) for c in curves],
+            "final": [float(c[1][-1]) for c in curves],
+        }
+    ax.set_xlabel("training episodes")
+    ax.set_ylabel("coarse test success")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return summary

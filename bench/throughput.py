@@ -1,0 +1,112 @@
+"""Training throughput at the `paper` and `cpu` presets, written into docs/RESULTS.md.
+
+    .venv/bin/python bench/throughput.py            # ~2 minutes on a 2-core CPU
+
+Measures, for each preset on FetchPush (OBJGRIP, futureactual):
+- collection: environment transitions/s of the N lockstep envs with the actor acting;
+- learning: gradient steps/s (and replayed samples/s) of the DDPG update on batches
+  relabelled from a filled buffer, the way the training loop calls it;
+- the training rate that follows: transitions/s of the whole loop at the preset's
+  update-to-data ratio (one process, so the two add up in time).
+Run it on an otherwise idle machine: every number is wall-clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from agent.config import cpu, paper  # noqa: E402
+from agent.relabel import sample_batch  # noqa: E402
+from agent.train import Trainer  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent.parent / "docs" / "RESULTS.md"
+BEGIN, END = "<!-- bench:throughput:begin -->", "<!-- bench:throughput:end -->"
+
+
+def measure(cfg, seconds: float) -> dict[str, float]:
+    with tempfile.TemporaryDirectory() as d:
+        t = Trainer(cfg, Path(d))
+        # Fill the buffer with one warm-up episode batch (random actions, no learning).
+        t.collect_episodes([])
+        n, T = cfg.n_envs, 50
+        obs = np.stack([e.reset(seed=i)[0]["observation"] for i, e in enumerate(t.envs)])
+        goal = np.stack([t.space.protoge(e.unwrapped.goal) for e in t.envs])
+        steps, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds / 2 or steps < T:
+            a = t.agent.act(obs, goal)
+            for i, e in enumerate(t.envs):
+                o, *_ = e.step(a[i])
+                obs[i] = o["observation"]
+            steps += n
+        collect = steps / (time.perf_counter() - t0)
+        for _ in range(3):  # warm up allocator and kernels
+            t.agent.update(sample_batch(t.buffer, cfg.batch_size, cfg.mix, t.space, t.rng))
+        k, t0 = 0, time.perf_counter()
+        last = None
+        while time.perf_counter() - t0 < seconds / 2 or k < 5:
+            last = t.agent.update(sample_batch(t.buffer, cfg.batch_size, cfg.mix, t.space, t.rng))
+            k += 1
+        last["q"].item()  # wait for the last step
+        updates = k / (time.perf_counter() - t0)
+    per_transition = 1.0 / collect + 1.0 / (cfg.transitions_per_update * updates)
+    return {
+        "collect_transitions_s": collect,
+        "updates_s": updates,
+        "samples_s": updates * cfg.batch_size,
+        "train_transitions_s": 1.0 / per_transition,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=float, default=30.0, help="time per preset and phase pair")
+    ap.add_argument("--no-write", action="store_true")
+    args = ap.parse_args()
+    rows = []
+    for name, cfg in (
+        ("paper", paper("push", warmup_transitions=0, threads=2)),
+        ("cpu", cpu("push", warmup_transitions=0, threads=2)),
+    ):
+        torch.manual_seed(0)
+        r = measure(cfg, args.seconds)
+        rows.append((name, cfg, r))
+        print(name, {k: round(v, 1) for k, v in r.items()}, flush=True)
+    lines = [
+        BEGIN,
+        f"Command: `.venv/bin/python bench/throughput.py --seconds {args.seconds:g}` "
+        f"({time.strftime('%Y-%m-%d')}, {platform.processor() or platform.machine()}, "
+        f"{torch.get_num_threads()} torch threads, torch {torch.__version__}).",
+        "",
+        "| preset | nets | batch | amp | envs | collect transitions/s | gradient steps/s | replayed samples/s | training transitions/s at the preset's ratio |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, cfg, r in rows:
+        lines.append(
+            f"| {name} | {cfg.layers}x{cfg.hidden} | {cfg.batch_size} | {cfg.amp} | {cfg.n_envs} | "
+            f"{r['collect_transitions_s']:.0f} | {r['updates_s']:.1f} | {r['samples_s']:.0f} | "
+            f"{r['train_transitions_s']:.0f} |"
+        )
+    lines.append(END)
+    if not args.no_write:
+        text = RESULTS.read_text() if RESULTS.exists() else "# Results\n\n"
+        block = "\n".join(lines)
+        if BEGIN in text:
+            text = text[: text.index(BEGIN)] + block + text[text.index(END) + len(END) :]
+        else:
+            text += "\n## Training throughput\n\n" + block + "\n"
+        RESULTS.write_text(text)
+        print(f"wrote {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,113 @@
+"""Sweeps: spec expansion, resume-or-skip, and the same tiny grid on local and Ray."""
+
+import json
+
+import pytest
+
+from agent.labels import paper_label, parse_label
+from app.plot import load_curves, plot
+from app.sweep import load_spec, run_sweep
+
+TINY = {
+    "eval_every": 2,
+    "eval_episodes": 1,
+    "hidden": 16,
+    "batch_size": 32,
+    "n_envs": 2,
+    "warmup_transitions": 100,
+    "threads": 1,
+}
+
+
+def write_spec(tmp_path, out, seeds=(0, 1)):
+    spec = {
+        "out": str(out),
+        "groups": [
+            {
+                "env": "reach",
+                "goal": "grip",
+                "relabel": "futureactual",
+                "seed": list(seeds),
+                "preset": "cpu",
+                "episodes": 4,
+                "overrides": TINY,
+            }
+        ],
+    }
+    path = tmp_path / f"spec-{out.name}.json"
+    path.write_text(json.dumps(spec))
+    return path
+
+
+def test_spec_expands_to_the_grid(tmp_path):
+    spec = {
+        "out": str(tmp_path / "o"),
+        "groups": [
+            {
+                "env": "push",
+                "goal": ["obj", "objgrip", "all"],
+                "relabel": ["future", "futureactual"],
+                "seed": [0, 1, 2],
+                "preset": "paper",
+                "episodes": 10,
+            },
+            {
+                "env": "pushandreach",
+                "goal": "all",
+                "relabel": "futureactual",
+                "seed": 0,
+                "episodes": 5,
+                "init": "runs/x/push-all-futureactual-s0",
+            },
+        ],
+    }
+    (tmp_path / "s.json").write_text(json.dumps(spec))
+    groups = load_spec(tmp_path / "s.json")
+    assert [len(g) for g in groups] == [18, 1]
+    assert len({r.name for r in groups[0]}) == 18
+    assert groups[1][0].name == "pushandreach-all-futureactual-s0-from-push-all-futureactual-s0"
+    assert "--init" in groups[1][0].command()
+    bad = dict(spec, groups=[{"env": "push", "goal": "nope", "relabel": "future", "seed": 0, "episodes": 1}])
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    with pytest.raises(ValueError, match="nope"):
+        load_spec(tmp_path / "bad.json")
+
+
+def _final_metrics(out):
+    return {d.name: (d / "metrics.jsonl").read_text() for d in sorted(out.iterdir()) if d.is_dir()}
+
+
+def test_local_and_ray_give_the_same_runs(tmp_path):
+    local_out, ray_out = tmp_path / "local", tmp_path / "ray"
+    results = run_sweep(load_spec(write_spec(tmp_path, local_out)), "local", workers=2)
+    assert [r["status"] for r in results] == ["done", "done"]
+    again = run_sweep(load_spec(write_spec(tmp_path, local_out)), "local", workers=2)
+    assert all(r["status"] == "done (skipped)" for r in again)
+
+    pytest.importorskip("ray")
+    run_sweep(load_spec(write_spec(tmp_path, ray_out)), "ray", workers=2)
+    a, b = _final_metrics(local_out), _final_metrics(ray_out)
+    assert a.keys() == b.keys() and len(a) == 2
+
+    def strip(text):  # wall-clock fields differ between any two runs
+        rows = [json.loads(x) for x in text.splitlines()]
+        return [{k: v for k, v in r.items() if not k.endswith("_s") and k != "wall_s"} for r in rows]
+
+    for name in a:
+        assert strip(a[name]) == strip(b[name])
+    summary = plot(sorted(p for p in local_out.iterdir() if p.is_dir()), tmp_path / "fig.png")
+    assert (tmp_path / "fig.png").stat().st_size > 1000
+    assert summary["reach GRIP-fa"]["seeds"] == 2
+    assert len(load_curves([local_out / "reach-grip-futureactual-s0"])["reach GRIP-fa"]) == 1
+
+
+def test_paper_labels_map_one_to_one():
+    assert paper_label("push", "objgrip", "futureactual") == "OBJGRIP-fa"
+    assert paper_label("push", "obj", "future") == "OBJ-f"
+    assert paper_label("slide", "obj", "futureactual") == "OBJ-0.05-fa"
+    assert paper_label("slide", "obj-0.03", "future") == "OBJ-0.03-f"
+    for env, label in (("push", "ALL-fa"), ("slide", "OBJ-0.03-fa"), ("slide", "OBJ-0.05-f")):
+        space, relabel = parse_label(env, label)
+        assert paper_label(env, space, relabel) == label
+    with pytest.raises(ValueError, match="-fa"):
+        parse_label("push", "OBJGRIP")
