@@ -87,7 +87,8 @@ def main() -> None:
         f"({time.strftime('%Y-%m-%d')}, {platform.processor() or platform.machine()}, "
         f"{torch.get_num_threads()} torch threads, torch {torch.__version__}).",
         "",
-        "| preset | nets | batch | amp | envs | collect transitions/s | gradient steps/s | replayed samples/s | training transitions/s at the preset's ratio |",
+        "| preset | nets | batch | amp | envs | collect transitions/s | gradient steps/s "
+        "| replayed samples/s | training transitions/s at the preset's ratio |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, cfg, r in rows:
