@@ -41,7 +41,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write via a temp file in the same directory, fsync, then rename over `path`."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp.", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
@@ -95,6 +95,16 @@ def write_tensor_dir(directory: Path, tensors: dict[str, np.ndarray], meta: dict
     except BaseException:
         shutil.rmtree(new, ignore_errors=True)
         raise
+
+
+def remove_stale_temps(directory: Path) -> None:
+    """Drop half-written `.NAME.new.*` directories and temp files a crash left behind."""
+    for pattern in (".*.new.*", ".*.tmp.*"):
+        for p in Path(directory).glob(pattern):
+            if p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
 
 
 def resolve_checkpoint(path: Path) -> Path:

@@ -61,18 +61,24 @@ def load_policy(path: str | Path) -> Policy:
     tensors, meta = ckpt.read_tensor_dir(directory)
     where = str(directory / ckpt.META)
     try:
-        space = goal_space(str(meta["env"]), str(meta["goal_space"]))
-        hidden, layers = int(meta["hidden"]), int(meta["layers"])
-        obs_dim, goal_dim, act_dim = int(meta["obs_dim"]), int(meta["goal_dim"]), int(meta["act_dim"])
-    except (KeyError, TypeError, ValueError) as e:
-        raise ckpt.CheckpointError(f"{where}: bad or missing field ({e})") from None
-    if (obs_dim, goal_dim) != (space.obs_dim, space.dim) or not (1 <= hidden <= 8192 and 1 <= layers <= 16):
-        raise ckpt.CheckpointError(f"{where}: dimensions do not fit {space.env}/{space.name}")
+        space = goal_space(_field(meta, "env", str, where), _field(meta, "goal_space", str, where))
+    except ValueError as e:
+        raise ckpt.CheckpointError(f"{where}: {e}") from None
+    hidden = _number(meta, "hidden", int, 1, 8192, where)
+    layers = _number(meta, "layers", int, 1, 16, where)
+    obs_dim = _number(meta, "obs_dim", int, 1, 1000, where)
+    goal_dim = _number(meta, "goal_dim", int, 1, 1000, where)
+    act_dim = _number(meta, "act_dim", int, 1, 64, where)
+    clip = _number(meta, "clip_obs", float, 1e-3, 1e6, where) if "clip_obs" in meta else 5.0
+    if (obs_dim, goal_dim) != (space.obs_dim, space.dim):
+        raise ckpt.CheckpointError(
+            f"{where}: dimensions ({obs_dim}, {goal_dim}) do not fit {space.env}/{space.name}"
+        )
     actor = Actor(obs_dim + goal_dim, act_dim, hidden, layers)
     ckpt.load_module("actor", actor, tensors, str(directory))
     norms = []
     for name, dim in (("obs_norm", obs_dim), ("goal_norm", goal_dim)):
-        norm = Normalizer(dim, float(meta.get("clip_obs", 5.0)))
+        norm = Normalizer(dim, clip)
         try:
             norm.load_state({k: tensors[f"{name}.{k}"] for k in ("count", "sum", "sumsq")})
         except KeyError as e:
@@ -81,3 +87,20 @@ def load_policy(path: str | Path) -> Policy:
             raise ckpt.CheckpointError(f"{directory}: {e}") from None
         norms.append(norm)
     return Policy(actor, norms[0], norms[1], space, meta)
+
+
+def _field(meta: dict, name: str, kind: type, where: str):
+    value = meta.get(name)
+    if not isinstance(value, kind) or isinstance(value, bool):
+        raise ckpt.CheckpointError(f"{where}: field {name!r} must be a {kind.__name__}, got {value!r}")
+    return value
+
+
+def _number(meta: dict, name: str, kind: type, lo: float, hi: float, where: str):
+    value = meta.get(name)
+    ok_types = (int,) if kind is int else (int, float)
+    if not isinstance(value, ok_types) or isinstance(value, bool) or not lo <= value <= hi:
+        raise ckpt.CheckpointError(
+            f"{where}: field {name!r} must be a {kind.__name__} in [{lo}, {hi}], got {value!r}"
+        )
+    return kind(value)

@@ -110,7 +110,12 @@ class Trainer:
                 a[rand] = self.rng.uniform(-1, 1, (int(rand.sum()), 4))
             act[:, t] = a
             for i, env in enumerate(self.envs):
-                o, _, _, _, info = env.step(a[i])
+                try:
+                    o, _, _, _, info = env.step(a[i])
+                except ValueError as e:  # the goal space refuses NaN/Inf observations
+                    raise TrainingError(
+                        f"NaN or Inf in observations of env {i} ({e}); stopping with the last good checkpoint"
+                    ) from None
                 obs[i, t + 1], ag[i, t + 1] = o["observation"], o["achieved_goal"]
                 success[i] = info["is_success"]
             self.env_steps += n
@@ -159,6 +164,9 @@ class Trainer:
     def run(self, progress: Callable[[Trainer, dict], None] | None = None) -> dict[str, Any]:
         cfg = self.cfg
         self.run_dir.mkdir(parents=True, exist_ok=True)
+        ckpt.remove_stale_temps(self.run_dir)
+        if self.episodes == 0:  # a fresh start: drop lines a killed earlier attempt left
+            truncate_metrics(self.run_dir / "metrics.jsonl", 0)
         ckpt.atomic_write_json(self.run_dir / "config.json", cfg.to_json())
         last: dict[str, Any] = {}
         acc: list[dict[str, torch.Tensor]] = []
@@ -252,11 +260,18 @@ class Trainer:
         }
 
     def save(self) -> None:
+        """Write `resume/` (everything, self-contained) then `checkpoint/` (the policy).
+
+        Each directory is replaced atomically. A crash between the two leaves a
+        checkpoint one evaluation older than the resume state, which is harmless
+        because resuming reads only `resume/`.
+        """
         a = self.agent
-        tensors = {**ckpt.module_arrays("actor", a.actor), **ckpt.module_arrays("critic", a.critic)}
+        policy = {**ckpt.module_arrays("actor", a.actor), **ckpt.module_arrays("critic", a.critic)}
         for name, norm in (("obs_norm", a.obs_norm), ("goal_norm", a.goal_norm)):
-            tensors.update({f"{name}.{k}": v for k, v in norm.state().items()})
+            policy.update({f"{name}.{k}": v for k, v in norm.state().items()})
         state = {
+            **policy,
             **ckpt.module_arrays("actor_target", a.actor_target),
             **ckpt.module_arrays("critic_target", a.critic_target),
         }
@@ -275,21 +290,17 @@ class Trainer:
             "rng": self.rng.bit_generator.state,
             "env_rngs": [e.unwrapped.np_random.bit_generator.state for e in self.envs],
         }
-        # Resume state first: a checkpoint is never newer than the state that continues it.
         ckpt.write_tensor_dir(self.run_dir / "resume", state, {"counters": counters})
-        ckpt.write_tensor_dir(self.run_dir / "checkpoint", tensors, self.checkpoint_meta())
+        ckpt.write_tensor_dir(self.run_dir / "checkpoint", policy, self.checkpoint_meta())
 
     def load_resume(self) -> None:
-        tensors, _ = ckpt.read_tensor_dir(ckpt.resolve_checkpoint(self.run_dir / "checkpoint"))
         state, meta = ckpt.read_tensor_dir(ckpt.resolve_checkpoint(self.run_dir / "resume"))
         a = self.agent
-        src = str(self.run_dir)
-        for name in ("actor", "critic"):
-            ckpt.load_module(name, getattr(a, name), tensors, src)
-        for name in ("actor_target", "critic_target"):
+        src = str(self.run_dir / "resume")
+        for name in ("actor", "critic", "actor_target", "critic_target"):
             ckpt.load_module(name, getattr(a, name), state, src)
         for name, norm in (("obs_norm", a.obs_norm), ("goal_norm", a.goal_norm)):
-            norm.load_state({k: tensors[f"{name}.{k}"] for k in ("count", "sum", "sumsq")})
+            norm.load_state({k: state[f"{name}.{k}"] for k in ("count", "sum", "sumsq")})
         for name, opt in a.optimizers().items():
             load_optimizer_arrays(name, opt, state)
         self.buffer.load_state({k[len("replay.") :]: v for k, v in state.items() if k.startswith("replay.")})

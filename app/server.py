@@ -115,7 +115,9 @@ class Session:
             self.scrub = gui.add_slider("Step", min=0, max=50, step=1, initial_value=0)
             self.speed = gui.add_slider("Speed", min=0.1, max=4.0, step=0.1, initial_value=1.0)
             self.result = gui.add_markdown("Result: no rollout yet")
-        self.jobs_panel = JobsPanel(self.lab, self.client, self.show_message)
+        self.jobs_panel = JobsPanel(
+            self.lab, self.client, self.show_message, on_new_agents=lambda: self.enqueue("refresh_agents")
+        )
 
         self.env_dd.on_update(lambda _: self.enqueue("load_env", self.env_dd.value, None))
         self.agent_dd.on_update(lambda _: self.enqueue("load_agent", self.agent_dd.value))
@@ -189,6 +191,16 @@ class Session:
         self.agent_dd.value = chosen
         self._cmd_load_agent(chosen)
         self._cmd_reset(int(self.seed_num.value))
+
+    def _cmd_refresh_agents(self) -> None:
+        """A job finished: offer its agent without disturbing the current choice."""
+        if self.sim is not None:
+            names = self.lab.agent_names(self.sim.env_name)
+            if names and set(names) != set(self.agent_dd.options):
+                current = self.agent_dd.value
+                self.agent_dd.options = names
+                if current in names:
+                    self.agent_dd.value = current
 
     def _cmd_load_agent(self, name: str) -> None:
         self.policy = None
@@ -352,10 +364,18 @@ class Session:
 class JobsPanel:
     """The shared job list as seen from one tab: launch, progress, curves, cancel."""
 
-    def __init__(self, lab: Lab, client: viser.ClientHandle, message: Callable[[str], None]):
+    def __init__(
+        self,
+        lab: Lab,
+        client: viser.ClientHandle,
+        message: Callable[[str], None],
+        on_new_agents: Callable[[], None] = lambda: None,
+    ):
         self.lab = lab
         self.client = client
         self.message = message
+        self.on_new_agents = on_new_agents
+        self._done: set[str] = set()
         self.closed = threading.Event()
         gui = client.gui
         with gui.add_folder("Jobs", expand_by_default=False):
@@ -454,6 +474,10 @@ class JobsPanel:
             if j.status == "failed" and j.error
         ]
         self.status.content = "\n".join(rows) + ("\n\n" + "\n\n".join(errors[-2:]) if errors else "")
+        done = {j.name for j in jobs if j.status == "done"}
+        if done - self._done:
+            self.on_new_agents()
+        self._done = done
         running = [j for j in jobs if j.status == "running"]
         self.cancel_dd.options = [j.name for j in running] or ["(none)"]
         shown = running[0] if running else jobs[-1]

@@ -67,10 +67,24 @@ def measure(cfg, seconds: float) -> dict[str, float]:
     }
 
 
+def learner_grid(seconds: float) -> list[tuple[int, int, str, float]]:
+    """Replayed samples/s of one update by (width, batch, amp): what the cpu preset picks from."""
+    out = []
+    for hidden in (256, 512):
+        for batch in (1024, 2048):
+            for amp in ("none", "bf16"):
+                cfg = cpu("push", hidden=hidden, batch_size=batch, amp=amp, warmup_transitions=0, threads=2)
+                r = measure(cfg, seconds)
+                out.append((hidden, batch, amp, r["samples_s"]))
+                print(hidden, batch, amp, round(r["samples_s"]), flush=True)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=30.0, help="time per preset and phase pair")
     ap.add_argument("--no-write", action="store_true")
+    ap.add_argument("--grid", action="store_true", help="also measure the learner grid behind the cpu preset")
     args = ap.parse_args()
     rows = []
     for name, cfg in (
@@ -83,7 +97,8 @@ def main() -> None:
         print(name, {k: round(v, 1) for k, v in r.items()}, flush=True)
     lines = [
         BEGIN,
-        f"Command: `.venv/bin/python bench/throughput.py --seconds {args.seconds:g}` "
+        f"Command: `.venv/bin/python bench/throughput.py --seconds {args.seconds:g}"
+        f"{' --grid' if args.grid else ''}` "
         f"({time.strftime('%Y-%m-%d')}, {platform.processor() or platform.machine()}, "
         f"{torch.get_num_threads()} torch threads, torch {torch.__version__}).",
         "",
@@ -97,6 +112,16 @@ def main() -> None:
             f"{r['collect_transitions_s']:.0f} | {r['updates_s']:.1f} | {r['samples_s']:.0f} | "
             f"{r['train_transitions_s']:.0f} |"
         )
+    if args.grid:
+        lines += [
+            "",
+            "Learner grid (FetchPush OBJGRIP, 3 hidden layers, 2 threads): replayed samples/s of "
+            "the update, the quantity that decides how fast Push learns per wall-clock second.",
+            "",
+            "| width | batch | amp | samples/s |",
+            "|---|---|---|---|",
+        ]
+        lines += [f"| {h} | {b} | {a} | {v:.0f} |" for h, b, a, v in learner_grid(args.seconds / 2)]
     lines.append(END)
     if not args.no_write:
         text = RESULTS.read_text() if RESULTS.exists() else "# Results\n\n"

@@ -161,3 +161,43 @@ def test_reach_learns(tmp_path):
     Trainer(cfg, tmp_path / "reach").run()
     result = evaluate_policy(load_policy(tmp_path / "reach"), episodes=50, seed=77)
     assert result["success_rate"] >= 0.9, result
+
+
+def test_nan_losses_stop_the_run_and_keep_the_last_good_checkpoint(tmp_path):
+    from agent.train import TrainingError
+
+    t = Trainer(tiny(episodes=12), tmp_path / "nan")
+    real_update = t.agent.update
+    calls = {"n": 0}
+
+    def poisoned(batch):
+        calls["n"] += 1
+        m = real_update(batch)
+        if t.episodes >= 4:  # after the first checkpoint
+            m["critic_loss"] = torch.tensor(float("nan"))
+        return m
+
+    t.agent.update = poisoned
+    with pytest.raises(TrainingError, match="critic_loss became nan"):
+        t.run()
+    meta = json.loads((tmp_path / "nan" / "checkpoint" / "meta.json").read_text())
+    assert meta["episodes"] == 4
+    load_policy(tmp_path / "nan")  # still a good checkpoint
+
+
+def test_nan_observations_stop_the_run(tmp_path, monkeypatch):
+    from agent.train import TrainingError
+
+    t = Trainer(tiny(episodes=4), tmp_path / "nanobs")
+    env = t.envs[0].env  # under the goal-space wrapper, as a broken simulator would be
+    real_step = env.step
+
+    def step(action):
+        obs, r, term, trunc, info = real_step(action)
+        obs["observation"] = obs["observation"] * np.nan
+        return obs, r, term, trunc, info
+
+    monkeypatch.setattr(env, "step", step)
+    with pytest.raises(TrainingError, match="NaN or Inf in observations"):
+        t.run()
+    assert not (tmp_path / "nanobs" / "checkpoint").exists()

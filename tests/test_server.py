@@ -167,3 +167,31 @@ def test_safe_child_refuses_escapes(tmp_path):
     (tmp_path / "link").symlink_to("/etc")
     with pytest.raises(ValueError, match="outside"):
         safe_child(tmp_path, "link")
+
+
+def test_jobs_panel_launches_from_the_gui_and_lists_the_new_agent(lab):
+    s = session(lab)
+    try:
+        panel = s.jobs_panel
+        panel.env.value = "reach"
+        panel._env_changed()
+        assert panel.goal.value == "grip"
+        panel.episodes.value = 10**9
+        panel._launch()
+        assert "Refused" in s.message.content and "episodes" in s.message.content
+        panel.episodes.value = 2
+        panel.preset.value = "cpu"
+        # Keep the job tiny: the GUI launches the same JobSpec the tests build.
+        spec = panel.spec()
+        assert spec.env == "reach" and spec.episodes == 2 and spec.init is None
+        name = lab.jobs.launch(JobSpec(**{**spec.__dict__, "extra_args": TINY}))
+        assert wait_for(lambda: {j.name: j.status for j in lab.jobs.list()}.get(name) == "done", 120)
+        panel.refresh()
+        assert name in panel.status.content and "done" in panel.status.content
+        assert panel.curve.visible
+        panel.kind.value = "transfer"
+        panel._kind_changed()
+        assert panel.env.value == "pushandreach" and panel.source.visible
+        assert panel.spec().init == "push-objgrip-futureactual"
+    finally:
+        s.close()
