@@ -151,32 +151,18 @@ def paper(env: str = "push", **overrides: Any) -> TrainConfig:
     return TrainConfig(**{**base, **overrides})
 
 
-def cpu(env: str = "push", **overrides: Any) -> TrainConfig:
-    """Tuned for a 2-core CPU: bf16 autocast and the replay ratio the learner sustains.
+#: What the `cpu` preset changes relative to `paper` (measurements: docs/RESULTS.md).
+CPU_CHANGES: dict[str, Any] = dict(
+    preset="cpu", n_envs=8, hidden=256, batch_size=1024, amp="bf16", warmup_transitions=2000, threads=2
+)
 
-    See docs/RESULTS.md for the measurements behind these numbers.
+
+def cpu(env: str = "push", **overrides: Any) -> TrainConfig:
+    """Tuned for a 2-core CPU: narrower nets in bf16 at the paper's replay ratio.
+
+    Everything else (update ratio, targets, learning rates, exploration) is the paper's.
     """
-    base = dict(
-        env=env,
-        preset="cpu",
-        n_envs=8,
-        hidden=256,
-        layers=3,
-        batch_size=1024,
-        transitions_per_update=2.0,
-        target_every=40,
-        polyak=0.05,
-        lr_actor=1e-3,
-        lr_critic=1e-3,
-        action_l2=0.1,
-        gamma=0.98,
-        noise=0.1,
-        epsilon=0.0 if env == "slide" else 0.3,
-        amp="bf16",
-        warmup_transitions=2000,
-        threads=2,
-    )
-    return TrainConfig(**{**base, **overrides})
+    return paper(env, **{**CPU_CHANGES, **overrides})
 
 
 def preset(name: str, env: str, **overrides: Any) -> TrainConfig:

@@ -119,6 +119,32 @@ def safe_child(root: Path, name: str) -> Path:
     return path
 
 
+def train_command(
+    env: str, goal: str, relabel: str, seed: int, preset: str, episodes: int, extra: list[str]
+) -> list[str]:
+    """The `protoge train` child process every job and sweep run is."""
+    return [
+        sys.executable,
+        "-m",
+        "app.cli",
+        "train",
+        "--env",
+        env,
+        "--goal",
+        goal,
+        "--relabel",
+        relabel,
+        "--seed",
+        str(seed),
+        "--preset",
+        preset,
+        "--episodes",
+        str(episodes),
+        "--no-progress",
+        *extra,
+    ]
+
+
 class Agents:
     """Trained agents the lab can play: `checkpoints/*` and `runs/*/checkpoint`."""
 
@@ -162,28 +188,15 @@ class JobManager:
         spec.validate()
         if len(self.running()) >= self.max_running:
             raise ValueError(f"at most {self.max_running} jobs run at once; cancel one first")
-        cmd = [
-            sys.executable,
-            "-m",
-            "app.cli",
-            "train",
-            "--env",
+        cmd = train_command(
             spec.env,
-            "--goal",
             spec.goal,
-            "--relabel",
             spec.relabel,
-            "--preset",
+            spec.seed,
             spec.preset,
-            "--episodes",
-            str(spec.episodes),
-            "--seed",
-            str(spec.seed),
-            "--no-progress",
-            "--threads",
-            "1",
-            *spec.extra_args,
-        ]
+            spec.episodes,
+            ["--threads", "1", *spec.extra_args],
+        )
         kind = "train"
         if spec.init:
             init = self.agents.path(spec.init)

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.config import TrainConfig, preset
+from app.jobs import train_command
 
 AXES = ("env", "goal", "relabel", "seed", "preset", "episodes", "init")
 REPO = Path(__file__).resolve().parent.parent
@@ -69,32 +70,12 @@ class RunSpec:
         d = self.run_dir
         if (d / "resume").exists() or (d / "resume.old").exists():
             return [sys.executable, "-m", "app.cli", "train", "--resume", str(d), "--no-progress"]
-        cmd = [
-            sys.executable,
-            "-m",
-            "app.cli",
-            "train",
-            "--env",
-            self.env,
-            "--goal",
-            self.goal,
-            "--relabel",
-            self.relabel,
-            "--seed",
-            str(self.seed),
-            "--preset",
-            self.preset,
-            "--episodes",
-            str(self.episodes),
-            "--out",
-            str(d),
-            "--no-progress",
-        ]
+        extra = ["--out", str(d)]
         for k, v in self.overrides.items():
-            cmd += ["--" + k.replace("_", "-"), str(v)]
+            extra += ["--" + k.replace("_", "-"), str(v)]
         if self.init:
-            cmd += ["--init", str(self.init)]
-        return cmd
+            extra += ["--init", str(self.init)]
+        return train_command(self.env, self.goal, self.relabel, self.seed, self.preset, self.episodes, extra)
 
     def done(self) -> bool:
         try:
