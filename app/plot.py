@@ -18,11 +18,24 @@ def run_label(config: dict) -> str:
     return f"{config['env']} {label}"
 
 
+def expand_runs(paths: list[Path]) -> list[Path]:
+    """Run directories among `paths`; a sweep's output directory stands for its runs.
+
+    Files (e.g. a sweep's `*.log` next to its runs, as a shell glob passes them) are skipped.
+    """
+    out = []
+    for p in map(Path, paths):
+        if (p / "config.json").is_file():
+            out.append(p)
+        elif p.is_dir():
+            out += sorted(d for d in p.iterdir() if (d / "config.json").is_file())
+    return out
+
+
 def load_curves(run_dirs: list[Path]) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
     """label -> [(episodes, test_success)] per run (seed)."""
     groups: dict[str, list[tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
-    for d in run_dirs:
-        d = Path(d)
+    for d in expand_runs(run_dirs):
         try:
             config = json.loads((d / "config.json").read_text())
             lines = [json.loads(x) for x in (d / "metrics.jsonl").read_text().splitlines() if x.strip()]

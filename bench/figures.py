@@ -1,0 +1,85 @@
+"""Plot the reduced Figure 3 / Figure 4 sweeps and write their tables into docs/RESULTS.md.
+
+    .venv/bin/protoge sweep experiments/fig3-push-reduced.json --workers 2
+    .venv/bin/protoge sweep experiments/fig4-pushandreach-reduced.json --workers 2
+    .venv/bin/python bench/figures.py
+
+Only runs that exist are plotted; an unfinished run's curve simply ends early.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from app.plot import expand_runs, plot  # noqa: E402
+
+RESULTS = ROOT / "docs" / "RESULTS.md"
+FIGURES = [
+    (
+        "fig3",
+        "runs/fig3-push",
+        "docs/fig3-push.png",
+        "Figure 3 (reduced): FetchPush, cpu preset",
+        "experiments/fig3-push-reduced.json",
+    ),
+    (
+        "fig4",
+        "runs/fig4-pushandreach",
+        "docs/fig4-pushandreach.png",
+        "Figure 4 (reduced): PushAndReach, scratch vs transfer from Push",
+        "experiments/fig4-pushandreach-reduced.json",
+    ),
+]
+
+
+def fmt(values: list) -> str:
+    return ", ".join("-" if v is None else str(v) for v in values)
+
+
+def block(key: str, runs: str, png: str, title: str, spec: str) -> str | None:
+    dirs = expand_runs([ROOT / runs])
+    if not dirs:
+        return None
+    summary = plot(dirs, ROOT / png, title)
+    lines = [
+        f"<!-- figures:{key}:begin -->",
+        f"![{title}]({Path(png).name})",
+        "",
+        f"Runs: `protoge sweep {spec} --workers 2`; plot and table: `python bench/figures.py`.",
+        "Episodes until the 24-episode coarse test success first reached 0.5 / 0.9, per seed",
+        "('-': not within the episodes run).",
+        "",
+        "| configuration | seeds | episodes to 0.5 | episodes to 0.9 | final test success |",
+        "|---|---|---|---|---|",
+    ]
+    for label, s in sorted(summary.items()):
+        final = ", ".join(f"{v:.2f}" for v in s["final"])
+        lines.append(
+            f"| {label} | {s['seeds']} | {fmt(s['episodes_to_0.5'])} | {fmt(s['episodes_to_0.9'])} | {final} |"
+        )
+    lines.append(f"<!-- figures:{key}:end -->")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    text = RESULTS.read_text()
+    for key, runs, png, title, spec in FIGURES:
+        b = block(key, runs, png, title, spec)
+        if b is None:
+            print(f"{key}: no runs under {runs}")
+            continue
+        begin, end = f"<!-- figures:{key}:begin -->", f"<!-- figures:{key}:end -->"
+        if begin in text:
+            text = text[: text.index(begin)] + b + text[text.index(end) + len(end) :]
+        else:
+            text += f"\n## {title}\n\n{b}\n"
+        print(f"{key}: wrote {png}")
+    RESULTS.write_text(text)
+
+
+if __name__ == "__main__":
+    main()
