@@ -58,9 +58,8 @@ def block(key: str, runs: str, png: str, title: str, spec: str) -> str | None:
     ]
     for label, s in sorted(summary.items()):
         final = ", ".join(f"{v:.2f}" for v in s["final"])
-        lines.append(
-            f"| {label} | {s['seeds']} | {fmt(s['episodes_to_0.5'])} | {fmt(s['episodes_to_0.9'])} | {final} |"
-        )
+        to5, to9 = fmt(s["episodes_to_0.5"]), fmt(s["episodes_to_0.9"])
+        lines.append(f"| {label} | {s['seeds']} | {to5} | {to9} | {final} |")
     lines.append(f"<!-- figures:{key}:end -->")
     return "\n".join(lines)
 
