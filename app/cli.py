@@ -97,9 +97,11 @@ def _train(args: argparse.Namespace) -> int:
                     steps=t.env_steps,
                 )
 
-    last = trainer.run(progress)
-    if bar is not None:
-        bar.close()
+    try:
+        last = trainer.run(progress)
+    finally:
+        if bar is not None:
+            bar.close()
     print(json.dumps({"run_dir": str(run_dir), **last}))
     return 0
 
@@ -187,6 +189,10 @@ def main(argv: list[str] | None = None) -> int:
         return {"train": _train, "eval": _eval, "plot": _plot, "sweep": _sweep, "lab": _lab}[args.cmd](args)
     except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # disk full, read-only or missing directories
+        where = f" ({e.filename})" if getattr(e, "filename", None) else ""
+        print(f"error: {e.strerror or e}{where}", file=sys.stderr)
         return 2
 
 

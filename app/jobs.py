@@ -204,6 +204,12 @@ class JobManager:
             cmd += ["--init", str(init)]
             kind = "transfer"
         stamp = time.strftime("%Y%m%d-%H%M%S")
+        try:
+            return self._start(spec, cmd, kind, stamp)
+        except OSError as e:
+            raise ValueError(f"cannot start a job in {self.runs_dir}: {e.strerror or e}") from None
+
+    def _start(self, spec: JobSpec, cmd: list[str], kind: str, stamp: str) -> str:
         with self.lock:
             self.runs_dir.mkdir(parents=True, exist_ok=True)
             base = f"{spec.env}-{spec.goal}-{spec.relabel}-s{spec.seed}-{stamp}"

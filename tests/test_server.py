@@ -195,3 +195,75 @@ def test_jobs_panel_launches_from_the_gui_and_lists_the_new_agent(lab):
         assert panel.spec().init == "push-objgrip-futureactual"
     finally:
         s.close()
+
+
+def test_unwritable_runs_dir_gives_a_clear_error(tmp_path, tiny_checkpoints):
+    blocker = tmp_path / "not-a-dir"
+    blocker.write_text("a file where the runs directory should be")
+    lab = Lab(port=free_port(), runs_dir=blocker, checkpoints_dir=tiny_checkpoints)
+    try:
+        with pytest.raises(ValueError, match="cannot start a job in"):
+            lab.jobs.launch(JobSpec(env="reach", goal="grip", episodes=2))
+        assert lab.jobs.list() == []
+    finally:
+        lab.stop()
+
+
+def test_cli_reports_os_errors_and_public_host_warning(tmp_path):
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO
+
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "app.cli",
+            "train",
+            "--env",
+            "reach",
+            "--goal",
+            "grip",
+            "--episodes",
+            "2",
+            "--out",
+            str(blocker / "run"),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2 and any(ln.startswith("error: ") for ln in r.stderr.splitlines()), r.stderr
+    assert "Traceback" not in r.stderr
+    port = free_port()
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "app.cli",
+            "lab",
+            "--host",
+            "0.0.0.0",
+            "--port",
+            str(port),
+            "--runs",
+            str(tmp_path / "runs"),
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        lines = []
+        while not any("ProtoGE Lab at http://" in ln for ln in lines) and len(lines) < 30:
+            lines.append(p.stdout.readline())  # viser prints its own banner first
+        assert "ProtoGE Lab at http://" in lines[-1], lines
+    finally:
+        p.terminate()
+        _, err = p.communicate(timeout=30)
+    assert "warning: binding 0.0.0.0" in err
