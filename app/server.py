@@ -72,6 +72,7 @@ class Session:
         self.closed = threading.Event()
         self.sim: Simulator | None = None
         self.policy: Policy | None = None
+        self.agent_name: str | None = None
         self.rollout: Rollout | None = None
         self.frame = 0
         self.playing = False
@@ -190,7 +191,7 @@ class Session:
         chosen = agent if agent in names else (names[0] if names else "(none)")
         self.agent_dd.value = chosen
         self._cmd_load_agent(chosen)
-        self._cmd_reset(int(self.seed_num.value))
+        self._cmd_reset(int(self.seed_num.value), force=True)
 
     def _cmd_refresh_agents(self) -> None:
         """A job finished: offer its agent without disturbing the current choice."""
@@ -203,26 +204,30 @@ class Session:
                     self.agent_dd.value = current
 
     def _cmd_load_agent(self, name: str) -> None:
-        self.policy = None
+        if name == self.agent_name and self.policy is not None:
+            return  # the dropdown echoing a value this session set itself
+        self.policy, self.agent_name = None, None
         if name == "(none)":
             self.space_md.content = "Goal space: no trained agent for this env; train one below."
             return
         policy = load_policy(self.lab.agents.path(name))
         if self.sim is not None and policy.env != self.sim.env_name:
             raise ValueError(f"agent {name} was trained on {policy.env}")
-        self.policy = policy
+        self.policy, self.agent_name = policy, name
+        self.rollout = None
         space = policy.space
         label = space.label() + ("" if space.name != coarse_space_name(space.env) else " (native)")
         self.space_md.content = f"Goal space: **{label}**, relabel {policy.meta.get('relabel', '?')}"
         if self.sim is not None:
             self._show_goal()
 
-    def _cmd_reset(self, seed: int | None) -> None:
-        if seed is None:
-            seed = int(self.rng.integers(0, 1_000_000))
-            self.seed_num.value = seed  # triggers another reset with the same seed: harmless
+    def _cmd_reset(self, seed: int | None, force: bool = False) -> None:
+        """New start state. `None` draws a seed; the seed box then echoes it back (a no-op)."""
         assert self.sim is not None
-        if self.sim.seed == seed and self.rollout is None and seed != 0:
+        if seed is None:
+            seed, force = int(self.rng.integers(0, 1_000_000)), True
+            self.seed_num.value = seed
+        elif seed == self.sim.seed and not force:
             return
         self.sim.reset(seed)
         self.rollout = None
