@@ -267,3 +267,38 @@ def test_cli_reports_os_errors_and_public_host_warning(tmp_path):
         p.terminate()
         _, err = p.communicate(timeout=30)
     assert "warning: binding 0.0.0.0" in err
+
+
+def test_server_restart_shows_past_and_running_jobs(tmp_path, tiny_checkpoints):
+    runs = tmp_path / "runs"
+    first = Lab(port=free_port(), runs_dir=runs, checkpoints_dir=tiny_checkpoints)
+    done = first.jobs.launch(JobSpec(env="reach", goal="grip", episodes=2, extra_args=TINY))
+    assert wait_for(lambda: {j.name: j.status for j in first.jobs.list()}[done] == "done", 120)
+    running = first.jobs.launch(JobSpec(env="reach", goal="grip", episodes=5000, seed=1, extra_args=TINY))
+    assert wait_for(lambda: (runs / running / "progress.json").exists(), 60)
+    first.stop()  # the server goes away; its job does not
+    second = Lab(port=free_port(), runs_dir=runs, checkpoints_dir=tiny_checkpoints)
+    try:
+        status = {j.name: j.status for j in second.jobs.list()}
+        assert status == {done: "done", running: "running"}
+        assert f"runs/{done}" in second.agent_names("reach")
+        second.jobs.cancel(running)  # a job from the previous server can still be cancelled
+        assert wait_for(lambda: {j.name: j.status for j in second.jobs.list()}[running] == "cancelled", 30)
+    finally:
+        second.stop()
+
+
+def test_closing_a_tab_mid_rollout_leaks_nothing(lab):
+    s = session(lab)
+    s.speed.value = 0.1  # slow playback, so the tab closes while it plays
+    s.enqueue("play")
+    s.wait_idle()
+    assert s.playing
+    s.close()
+    assert wait_for(lambda: not s.worker.is_alive() and not s.player.is_alive(), 5)
+    assert s.sim is None
+    t = session(lab)  # the server keeps serving new tabs
+    try:
+        assert t.policy is not None
+    finally:
+        t.close()
