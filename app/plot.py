@@ -84,7 +84,7 @@ def plot(run_dirs: list[Path], out: Path, title: str | None = None) -> dict[str,
     ax.set_ylabel("coarse test success")
     ax.set_ylim(-0.02, 1.02)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="lower right")
+    ax.legend(fontsize=8, loc="upper left")
     if title:
         ax.set_title(title)
     fig.tight_layout()
