@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 
 class Normalizer:
@@ -34,12 +33,6 @@ class Normalizer:
 
     def normalize(self, x: np.ndarray) -> np.ndarray:
         return np.clip((x - self.mean) / self.std, -self.clip, self.clip)
-
-    def torch_params(self, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
-        """(mean, 1/std) as float32 tensors, for normalizing inside a batched forward."""
-        mean = torch.as_tensor(self.mean, dtype=torch.float32, device=device)
-        inv = torch.as_tensor(1.0 / self.std, dtype=torch.float32, device=device)
-        return mean, inv
 
     def state(self) -> dict[str, np.ndarray]:
         return {"count": np.array([self.count]), "sum": self.sum, "sumsq": self.sumsq}
