@@ -32,6 +32,18 @@ TINY = [
 ]
 
 
+def _wait_progress(run, episodes, proc, timeout=240.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            if json.loads((run / "progress.json").read_text())["episodes"] >= episodes:
+                return True
+        except (OSError, ValueError, KeyError):
+            pass
+        time.sleep(0.05)
+    return False
+
+
 def test_kill_9_at_random_moments(tmp_path):
     run = tmp_path / "run"
     rng = np.random.default_rng(0)
@@ -51,22 +63,27 @@ def test_kill_9_at_random_moments(tmp_path):
         *TINY,
     ]
     seen = []
+    last = 0
     for _ in range(6):
+        resuming = (run / "resume").exists() or (run / "resume.old").exists()
         cmd = (
-            start
-            if not (run / "resume").exists() and not (run / "resume.old").exists()
-            else [sys.executable, "-m", "app.cli", "train", "--resume", str(run), "--no-progress"]
+            [sys.executable, "-m", "app.cli", "train", "--resume", str(run), "--no-progress"]
+            if resuming
+            else start
         )
+        (run / "progress.json").unlink(missing_ok=True)  # the child rewrites it on start
         proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        time.sleep(float(rng.uniform(2.5, 5.0)))
+        # Wait for progress past the last saved state (robust to a loaded machine), then
+        # kill at a random moment: often inside a checkpoint write (one every 2 episodes).
+        assert _wait_progress(run, last + 2, proc), proc.stderr.read().decode()[-2000:]
+        time.sleep(float(rng.uniform(0.0, 1.5)))
         proc.send_signal(signal.SIGKILL)
         proc.wait()
-        if (run / "checkpoint").exists() or (run / "checkpoint.old").exists():
-            read_tensor_dir(resolve_checkpoint(run))  # verifies hash, manifest, shapes
-            load_policy(run)
-            state = read_tensor_dir(resolve_checkpoint(run / "resume"))[1]
-            seen.append(state["counters"]["episodes"])
-    assert seen and seen == sorted(seen) and seen[-1] > 0, seen  # progress survives every kill
+        read_tensor_dir(resolve_checkpoint(run))  # verifies hash, manifest, shapes
+        load_policy(run)
+        last = read_tensor_dir(resolve_checkpoint(run / "resume"))[1]["counters"]["episodes"]
+        seen.append(last)
+    assert seen == sorted(seen) and seen[0] >= 2 and seen[-1] > seen[0], seen  # progress survives kills
     # Metric lines never run ahead of the saved state after a resume.
     done = subprocess.run(
         [
