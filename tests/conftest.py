@@ -11,6 +11,21 @@ from agent.config import cpu
 from agent.train import Trainer
 
 REPO = Path(__file__).resolve().parent.parent
+#: `protoge train` flags for a run that finishes in seconds (jobs, sweeps, fault tests).
+TINY_ARGS = (
+    "--hidden",
+    "16",
+    "--batch-size",
+    "32",
+    "--eval-every",
+    "2",
+    "--eval-episodes",
+    "1",
+    "--warmup-transitions",
+    "100",
+    "--n-envs",
+    "2",
+)
 
 
 def free_port() -> int:

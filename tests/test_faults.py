@@ -11,25 +11,9 @@ import numpy as np
 
 from agent.checkpoint import read_tensor_dir, resolve_checkpoint
 from agent.policy import load_policy
-from tests.conftest import REPO
+from tests.conftest import REPO, TINY_ARGS
 
-TINY = [
-    "--hidden",
-    "16",
-    "--batch-size",
-    "32",
-    "--eval-every",
-    "2",
-    "--eval-episodes",
-    "1",
-    "--warmup-transitions",
-    "100",
-    "--n-envs",
-    "2",
-    "--threads",
-    "1",
-    "--no-progress",
-]
+TINY = [*TINY_ARGS, "--threads", "1", "--no-progress"]
 
 
 def _wait_progress(run, episodes, proc, timeout=240.0):

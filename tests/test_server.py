@@ -7,22 +7,9 @@ import pytest
 
 from app.jobs import JobSpec, safe_child
 from app.server import Lab, Session
-from tests.conftest import HeadlessClient, free_port, wait_for
+from tests.conftest import TINY_ARGS, HeadlessClient, free_port, wait_for
 
-TINY = (
-    "--hidden",
-    "16",
-    "--batch-size",
-    "32",
-    "--eval-every",
-    "2",
-    "--eval-episodes",
-    "1",
-    "--warmup-transitions",
-    "100",
-    "--n-envs",
-    "2",
-)
+TINY = TINY_ARGS
 
 
 @pytest.fixture
