@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agent.config import preset
 from agent.labels import paper_label
 
 
@@ -15,6 +16,9 @@ def run_label(config: dict) -> str:
     label = paper_label(config["env"], config["goal"], config["relabel"])
     if config.get("extra", {}).get("init"):
         label += " (transfer)"
+    default_amp = preset(config.get("preset", "paper"), config["env"]).amp
+    if config.get("amp", default_amp) != default_amp:  # e.g. the cpu preset run in fp32
+        label += f" [amp={config['amp']}]"
     return f"{config['env']} {label}"
 
 
