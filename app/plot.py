@@ -16,7 +16,7 @@ def run_label(config: dict) -> str:
     label = paper_label(config["env"], config["goal"], config["relabel"])
     if config.get("extra", {}).get("init"):
         label += " (transfer)"
-    default_amp = preset(config.get("preset", "paper"), config["env"]).amp
+    default_amp = preset(config.get("preset", "paper"), config["env"], goal=config["goal"]).amp
     if config.get("amp", default_amp) != default_amp:  # e.g. the cpu preset run in fp32
         label += f" [amp={config['amp']}]"
     return f"{config['env']} {label}"
