@@ -25,6 +25,7 @@ from agent import checkpoint as ckpt
 from agent.config import TrainConfig
 from agent.ddpg import DDPG, build_nets
 from agent.envs import EPISODE_STEPS, ProtogeWrapper, make_env
+from agent.evaluate import run_episodes
 from agent.goals import GoalSpace, coarse_space_name, goal_space
 from agent.normalizer import Normalizer
 from agent.relabel import sample_batch
@@ -137,29 +138,14 @@ class Trainer:
 
     def evaluate(self, episodes: int, seed_base: int) -> dict[str, float]:
         """Deterministic policy, coarse success (the env's own) on the final step."""
-        succ, dist = [], []
-        k = 0
-        while k < episodes:
-            envs = self.eval_envs[: min(len(self.eval_envs), episodes - k)]
-            obs = [e.reset(seed=seed_base + k + j)[0] for j, e in enumerate(envs)]
-            infos: list[dict] = [{}] * len(envs)
-            for _ in range(EPISODE_STEPS):
-                o = np.stack([x["observation"] for x in obs])
-                g = np.stack([x["desired_goal"] for x in obs])
-                a = self.agent.act(o, g)
-                steps = [e.step(a[j]) for j, e in enumerate(envs)]
-                obs = [s[0] for s in steps]
-                infos = [s[4] for s in steps]
-            for x, info in zip(obs, infos, strict=True):
-                succ.append(float(info["is_success"]))
-                coarse = self.coarse.achieved(x["observation"])
-                dist.append(float(np.linalg.norm(coarse - x["coarse_goal"])))
-            k += len(envs)
-        return {
-            "success_rate": float(np.mean(succ)),
-            "final_distance": float(np.mean(dist)),
-            "episodes": len(succ),
-        }
+        return run_episodes(
+            self.eval_envs,
+            lambda b: self.agent.act(b["observation"], b["desired_goal"]),
+            episodes,
+            seed_base,
+            self.coarse,
+            "coarse_goal",
+        )
 
     def run(self, progress: Callable[[Trainer, dict], None] | None = None) -> dict[str, Any]:
         cfg = self.cfg
