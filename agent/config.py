@@ -82,6 +82,8 @@ class TrainConfig:
     eval_episodes: int = 24
     amp: str = "none"
     """Autocast precision for the networks: none or bf16."""
+    overlap: bool = False
+    """Collect the next episodes in a second thread while the learner trains (same ratio)."""
     threads: int = 0
     """torch intra-op threads (0: leave torch's default)."""
     device: str = "cpu"

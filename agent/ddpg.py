@@ -75,13 +75,17 @@ class DDPG:
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
+    def prepare(self) -> None:
+        """Build the input-normalization tensors now, before two threads read them."""
+        self._norm_params()
+
     @torch.no_grad()
-    def act(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        """Deterministic actions (N, act_dim) for observations (N, o) and goals (N, g)."""
+    def act(self, obs: np.ndarray, goal: np.ndarray, actor: nn.Module | None = None) -> np.ndarray:
+        """Deterministic actions (N, act_dim) of `actor` (default: the learning one)."""
         o = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
         g = torch.as_tensor(goal, dtype=torch.float32, device=self.device)
         with self.autocast():
-            a = self.actor(self.inputs(o, g))
+            a = (actor or self.actor)(self.inputs(o, g))
         return a.float().cpu().numpy()
 
     # -- learning -----------------------------------------------------------

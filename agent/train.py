@@ -9,10 +9,12 @@ continues bit-identically from the last one.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
 import platform
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -26,6 +28,7 @@ from agent.config import TrainConfig
 from agent.ddpg import DDPG, build_nets
 from agent.envs import EPISODE_STEPS, ProtogeWrapper, make_env
 from agent.evaluate import run_episodes
+from agent.fastfetch import FastFetch
 from agent.goals import GoalSpace, coarse_space_name, goal_space
 from agent.normalizer import Normalizer
 from agent.relabel import sample_batch
@@ -65,11 +68,12 @@ class Trainer:
         self.rng = np.random.default_rng(cfg.seed)
         self.space: GoalSpace = goal_space(cfg.env, cfg.goal)
         self.coarse: GoalSpace = goal_space(cfg.env, coarse_space_name(cfg.env))
-        self.envs = [ProtogeWrapper(make_env(cfg.env), self.space) for _ in range(cfg.n_envs)]
+        self.collect_rng = np.random.default_rng([cfg.seed, 1])  # the collector thread's (overlap)
+        self.envs = [FastFetch(make_env(cfg.env)) for _ in range(cfg.n_envs)]
         n_eval = min(cfg.n_envs, cfg.eval_episodes)
         self.eval_envs = [ProtogeWrapper(make_env(cfg.env), self.space) for _ in range(n_eval)]
         obs_dim = self.space.obs_dim
-        act_dim = self.envs[0].action_space.shape[0]
+        act_dim = self.envs[0].env.action_space.shape[0]
         capacity = max(cfg.n_envs, cfg.buffer_transitions // EPISODE_STEPS)
         self.buffer = EpisodeBuffer(capacity, EPISODE_STEPS, obs_dim, self.space.dim, act_dim)
         actor, critic = build_nets(cfg, obs_dim, self.space.dim, act_dim)
@@ -85,56 +89,101 @@ class Trainer:
         self.first_reset = True
         if init is not None:
             load_weights_into(self.agent, Path(init), self.space)
+        self.behaviour = copy.deepcopy(self.agent.actor).requires_grad_(False)  # acts while the actor learns
 
     # -- the loop -----------------------------------------------------------
     def collect_episodes(self, metrics_acc: list[dict[str, torch.Tensor]]) -> None:
-        """Run one episode in each env, learning as transitions arrive."""
-        cfg, n, T = self.cfg, self.cfg.n_envs, EPISODE_STEPS
-        obs = np.zeros((n, T + 1, self.space.obs_dim))
-        ag = np.zeros((n, T + 1, self.space.dim))
-        dg = np.zeros((n, T, self.space.dim))
-        act = np.zeros((n, T, 4))
-        for i, env in enumerate(self.envs):
-            seed = cfg.seed * 10_000 + i if self.first_reset else None
-            o, _ = env.reset(seed=seed)
-            obs[i, 0], ag[i, 0], dg[i, :] = o["observation"], o["achieved_goal"], o["desired_goal"]
-        self.first_reset = False
-        warm = self.env_steps < max(cfg.warmup_transitions, n * T)
-        success = np.zeros(n)
-        for t in range(T):
-            if warm:
-                a = self.rng.uniform(-1, 1, (n, 4))
-            else:
-                a = self.agent.act(obs[:, t], dg[:, t])
-                a = np.clip(a + cfg.noise * self.rng.standard_normal(a.shape), -1, 1)
-                rand = self.rng.random(n) < cfg.epsilon
-                a[rand] = self.rng.uniform(-1, 1, (int(rand.sum()), 4))
-            act[:, t] = a
-            for i, env in enumerate(self.envs):
+        """Run one episode in each env and the gradient steps those transitions pay for.
+
+        Sequential mode learns as transitions arrive (the policy improves within the
+        episode). With `cfg.overlap` the episodes run in a second thread on a frozen
+        copy of the actor while this thread takes the same number of gradient steps
+        on the buffer, which holds exactly what it holds in sequential mode: MuJoCo
+        and torch release the GIL, so both cores work. Either way a run is
+        deterministic given its seed.
+        """
+        cfg = self.cfg
+        warm = self.env_steps < max(cfg.warmup_transitions, cfg.n_envs * EPISODE_STEPS)
+        per_step = 0 if warm else cfg.n_envs  # new transitions per lockstep step
+        if cfg.overlap and not warm:
+            self.behaviour.load_state_dict(self.agent.actor.state_dict())
+            self.agent.prepare()
+            result: dict[str, Any] = {}
+
+            def collect() -> None:
                 try:
-                    o, _, _, _, info = env.step(a[i])
-                except ValueError as e:  # the goal space refuses NaN/Inf observations
-                    raise TrainingError(
-                        f"NaN or Inf in observations of env {i} ({e}); stopping with the last good checkpoint"
-                    ) from None
-                obs[i, t + 1], ag[i, t + 1] = o["observation"], o["achieved_goal"]
-                success[i] = info["is_success"]
-            self.env_steps += n
-            if not warm:
-                self.update_credit += n / cfg.transitions_per_update
-                while self.update_credit >= 1.0:
-                    self.update_credit -= 1.0
-                    batch = sample_batch(self.buffer, cfg.batch_size, cfg.mix, self.space, self.rng)
-                    metrics_acc.append(self.agent.update(batch))
-        if not np.all(np.isfinite(obs)):
-            raise TrainingError("NaN or Inf in observations; stopping with the last good checkpoint")
+                    result["episodes"] = self._rollout(False, self.collect_rng, self.behaviour)
+                except BaseException as e:  # re-raised in the learner's thread
+                    result["error"] = e
+
+            worker = threading.Thread(target=collect, name="collector", daemon=True)
+            worker.start()
+            try:
+                self._learn(per_step * EPISODE_STEPS, metrics_acc)
+            finally:
+                worker.join()
+            if "error" in result:
+                raise result["error"]
+            episodes = result["episodes"]
+        else:
+            episodes = self._rollout(
+                warm, self.rng, self.agent.actor, lambda: self._learn(per_step, metrics_acc)
+            )
+        obs, ag, dg, act, success = episodes
         self.buffer.store(obs, ag, dg, act)
         self.agent.obs_norm.update(obs)
         self.agent.goal_norm.update(
             np.concatenate([ag.reshape(-1, self.space.dim), dg.reshape(-1, self.space.dim)])
         )
-        self.episodes += n
+        self.env_steps += cfg.n_envs * EPISODE_STEPS
+        self.episodes += cfg.n_envs
         self.train_successes.extend(success.tolist())
+
+    def _learn(self, transitions: float, metrics_acc: list[dict[str, torch.Tensor]]) -> None:
+        """Gradient steps for `transitions` new transitions, at the configured ratio."""
+        cfg = self.cfg
+        self.update_credit += transitions / cfg.transitions_per_update
+        while self.update_credit >= 1.0:
+            self.update_credit -= 1.0
+            batch = sample_batch(self.buffer, cfg.batch_size, cfg.mix, self.space, self.rng)
+            metrics_acc.append(self.agent.update(batch))
+
+    def _rollout(
+        self,
+        warm: bool,
+        rng: np.random.Generator,
+        actor: torch.nn.Module,
+        after_step: Callable[[], None] | None = None,
+    ) -> tuple[np.ndarray, ...]:
+        """One episode per env with exploration: (obs, ag, dg, act, final coarse success)."""
+        cfg, n, T = self.cfg, self.cfg.n_envs, EPISODE_STEPS
+        obs = np.zeros((n, T + 1, self.space.obs_dim))
+        dg = np.zeros((n, T, self.space.dim))
+        act = np.zeros((n, T, 4))
+        coarse_goal = np.zeros((n, self.coarse.dim))
+        for i, env in enumerate(self.envs):
+            o = env.reset(seed=cfg.seed * 10_000 + i if self.first_reset else None)
+            obs[i, 0], coarse_goal[i] = o["observation"], o["desired_goal"]
+        self.first_reset = False
+        dg[:] = self.space.protoge(coarse_goal)[:, None]
+        for t in range(T):
+            if warm:
+                a = rng.uniform(-1, 1, (n, 4))
+            else:
+                a = self.agent.act(obs[:, t], dg[:, t], actor)
+                a = np.clip(a + cfg.noise * rng.standard_normal(a.shape), -1, 1)
+                rand = rng.random(n) < cfg.epsilon
+                a[rand] = rng.uniform(-1, 1, (int(rand.sum()), 4))
+            act[:, t] = a
+            for i, env in enumerate(self.envs):
+                obs[i, t + 1] = env.step(a[i])
+            if not np.all(np.isfinite(obs[:, t + 1])):
+                raise TrainingError("NaN or Inf in observations; stopping with the last good checkpoint")
+            if after_step is not None:
+                after_step()
+        ag = self.space.achieved(obs.reshape(-1, obs.shape[-1])).reshape(n, T + 1, -1)
+        success = self.coarse.success_unchecked(self.coarse.achieved(obs[:, T]), coarse_goal)
+        return obs, ag, dg, act, success.astype(np.float64)
 
     def evaluate(self, episodes: int, seed_base: int) -> dict[str, float]:
         """Deterministic policy, coarse success (the env's own) on the final step."""
@@ -274,7 +323,8 @@ class Trainer:
             "first_reset": self.first_reset,
             "train_successes": self.train_successes[-1000:],
             "rng": self.rng.bit_generator.state,
-            "env_rngs": [e.unwrapped.np_random.bit_generator.state for e in self.envs],
+            "collect_rng": self.collect_rng.bit_generator.state,
+            "env_rngs": [e.env.unwrapped.np_random.bit_generator.state for e in self.envs],
         }
         ckpt.write_tensor_dir(self.run_dir / "resume", state, {"counters": counters})
         ckpt.write_tensor_dir(self.run_dir / "checkpoint", policy, self.checkpoint_meta())
@@ -295,8 +345,10 @@ class Trainer:
         self.update_credit, a.updates, self.evals = c["update_credit"], c["updates"], c["evals"]
         self.first_reset, self.train_successes = c["first_reset"], list(c["train_successes"])
         self.rng.bit_generator.state = c["rng"]
+        if "collect_rng" in c:  # absent in resume files written before the overlap mode
+            self.collect_rng.bit_generator.state = c["collect_rng"]
         for e, s in zip(self.envs, c["env_rngs"], strict=True):
-            e.unwrapped.np_random.bit_generator.state = s
+            e.env.unwrapped.np_random.bit_generator.state = s
         truncate_metrics(self.run_dir / "metrics.jsonl", self.episodes)
 
 

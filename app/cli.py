@@ -17,6 +17,15 @@ _OVERRIDABLE = [
 ]
 
 
+def _bool(text: str) -> bool:
+    """`--overlap true|false`: argparse's `type=bool` would read "false" as True."""
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
 def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train an agent (DDPG + HER) in a run directory")
     p.add_argument("--env", default="push")
@@ -36,6 +45,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     for f in _OVERRIDABLE:
         flag = "--" + f.name.replace("_", "-")
         kind = type(f.default) if f.default is not dataclasses.MISSING else str
+        kind = _bool if kind is bool else kind
         p.add_argument(flag, type=kind, default=None, help=f"override the preset's {f.name}")
 
 

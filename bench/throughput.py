@@ -39,14 +39,13 @@ def measure(cfg, seconds: float) -> dict[str, float]:
         # Fill the buffer with one warm-up episode batch (random actions, no learning).
         t.collect_episodes([])
         n, T = cfg.n_envs, 50
-        obs = np.stack([e.reset(seed=i)[0]["observation"] for i, e in enumerate(t.envs)])
-        goal = np.stack([t.space.protoge(e.unwrapped.goal) for e in t.envs])
+        obs = np.stack([e.reset(seed=i)["observation"] for i, e in enumerate(t.envs)])
+        goal = np.stack([t.space.protoge(e.env.unwrapped.goal) for e in t.envs])
         steps, t0 = 0, time.perf_counter()
         while time.perf_counter() - t0 < seconds / 2 or steps < T:
             a = t.agent.act(obs, goal)
             for i, e in enumerate(t.envs):
-                o, *_ = e.step(a[i])
-                obs[i] = o["observation"]
+                obs[i] = e.step(a[i])
             steps += n
         collect = steps / (time.perf_counter() - t0)
         for _ in range(3):  # warm up allocator and kernels

@@ -67,12 +67,13 @@ def test_checkpoint_round_trip_gives_the_same_actions(trained_run):
         obs, *_ = env.step(policy(obs))
 
 
-def test_resume_equals_an_uninterrupted_run(tmp_path):
-    straight = Trainer(tiny(episodes=12), tmp_path / "a")
+@pytest.mark.parametrize("overlap", [False, True])
+def test_resume_equals_an_uninterrupted_run(tmp_path, overlap):
+    straight = Trainer(tiny(episodes=12, overlap=overlap), tmp_path / "a")
     straight.run()
-    first = Trainer(tiny(episodes=4), tmp_path / "b")
+    first = Trainer(tiny(episodes=4, overlap=overlap), tmp_path / "b")
     first.run()
-    second = Trainer(tiny(episodes=12), tmp_path / "b")
+    second = Trainer(tiny(episodes=12, overlap=overlap), tmp_path / "b")
     second.load_resume()
     assert second.episodes == 4 and second.agent.updates == first.agent.updates
     second.run()
@@ -86,6 +87,23 @@ def test_resume_equals_an_uninterrupted_run(tmp_path):
     b = [json.loads(x) for x in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
     assert [m["test_success"] for m in a] == [m["test_success"] for m in b]
     assert [m["critic_loss"] for m in a] == [m["critic_loss"] for m in b]
+
+
+def test_overlap_keeps_the_update_ratio_and_the_buffer(tmp_path):
+    """The collector thread changes who acts, never how much is learned or from what."""
+    runs = {}
+    for overlap in (False, True):
+        t = Trainer(tiny(episodes=12, transitions_per_update=3.0, overlap=overlap), tmp_path / str(overlap))
+        t.run()
+        runs[overlap] = t
+    seq, ovl = runs[False], runs[True]
+    assert ovl.env_steps == seq.env_steps == 12 * 50
+    # 100 warm-up transitions learn nothing; the rest pay one step per 3 transitions.
+    assert ovl.agent.updates == seq.agent.updates == (12 * 50 - 100) // 3
+    assert ovl.buffer.size == seq.buffer.size == 12
+    # Same episode starts and goals: only the behaviour policy's lag differs.
+    np.testing.assert_array_equal(ovl.buffer.dg, seq.buffer.dg)
+    np.testing.assert_array_equal(ovl.buffer.obs[:, 0], seq.buffer.obs[:, 0])
 
 
 def _copy_checkpoint(src, dst):
@@ -189,15 +207,10 @@ def test_nan_observations_stop_the_run(tmp_path, monkeypatch):
     from agent.train import TrainingError
 
     t = Trainer(tiny(episodes=4), tmp_path / "nanobs")
-    env = t.envs[0].env  # under the goal-space wrapper, as a broken simulator would be
-    real_step = env.step
+    env = t.envs[0]
+    real_observation = env.observation  # as a broken simulator would deliver it
 
-    def step(action):
-        obs, r, term, trunc, info = real_step(action)
-        obs["observation"] = obs["observation"] * np.nan
-        return obs, r, term, trunc, info
-
-    monkeypatch.setattr(env, "step", step)
+    monkeypatch.setattr(env, "observation", lambda: real_observation() * np.nan)
     with pytest.raises(TrainingError, match="NaN or Inf in observations"):
         t.run()
     assert not (tmp_path / "nanobs" / "checkpoint").exists()

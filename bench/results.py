@@ -1,0 +1,23 @@
+"""Replace one marked block of docs/RESULTS.md, so each bench rewrites only its own table."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent.parent / "docs" / "RESULTS.md"
+
+
+def write_block(key: str, title: str, lines: list[str], path: Path = RESULTS) -> None:
+    """Put `lines` between `<!-- bench:KEY:begin/end -->`; a new block goes at the end under `title`."""
+    begin, end = f"<!-- bench:{key}:begin -->", f"<!-- bench:{key}:end -->"
+    block = "\n".join([begin, *lines, end])
+    text = path.read_text() if path.exists() else "# Results\n"
+    if begin in text:
+        text = text[: text.index(begin)] + block + text[text.index(end) + len(end) :]
+    else:
+        text = text.rstrip("\n") + f"\n\n## {title}\n\n{block}\n"
+    tmp = path.with_suffix(".md.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    print(f"wrote {path} ({key})")
