@@ -27,6 +27,8 @@ from safetensors import SafetensorError
 from safetensors.numpy import load as st_load_bytes
 from safetensors.numpy import save as st_save_bytes
 
+from agent.normalizer import Normalizer
+
 FORMAT = "protoge-checkpoint/1"
 WEIGHTS = "weights.safetensors"
 META = "meta.json"
@@ -186,3 +188,17 @@ def load_module(prefix: str, module: torch.nn.Module, tensors: dict[str, np.ndar
                 f"{source}: {prefix}.{k} has shape {tuple(got[k].shape)}, the network needs {tuple(v.shape)}"
             )
     module.load_state_dict({k: torch.from_numpy(np.array(got[k])) for k in expected})
+
+
+def normalizer_arrays(prefix: str, norm: Normalizer) -> dict[str, np.ndarray]:
+    return {f"{prefix}.{k}": v for k, v in norm.state().items()}
+
+
+def load_normalizer(prefix: str, norm: Normalizer, tensors: dict[str, np.ndarray], source: str) -> None:
+    """Load `prefix.{count,sum,sumsq}` into `norm`; a missing or misshapen one is a CheckpointError."""
+    try:
+        norm.load_state({k: tensors[f"{prefix}.{k}"] for k in Normalizer.STATE_KEYS})
+    except KeyError as e:
+        raise CheckpointError(f"{source}: missing normalizer tensor {e}") from None
+    except ValueError as e:
+        raise CheckpointError(f"{source}: {e}") from None

@@ -12,6 +12,8 @@ class Normalizer:
     and a saved/loaded normalizer continues bit-identically.
     """
 
+    STATE_KEYS = ("count", "sum", "sumsq")
+
     def __init__(self, dim: int, clip: float = 5.0, eps: float = 1e-2):
         self.dim = dim
         self.clip = clip
@@ -27,6 +29,9 @@ class Normalizer:
         self.count += x.shape[0]
         self.sum += x.sum(axis=0)
         self.sumsq += np.square(x).sum(axis=0)
+        self._refresh()
+
+    def _refresh(self) -> None:
         self.mean = self.sum / self.count
         var = np.maximum(self.sumsq / self.count - np.square(self.mean), 0.0)
         self.std = np.maximum(np.sqrt(var), self.eps)
@@ -38,6 +43,8 @@ class Normalizer:
         return {"count": np.array([self.count]), "sum": self.sum, "sumsq": self.sumsq}
 
     def load_state(self, state: dict[str, np.ndarray]) -> None:
+        if state["count"].shape != (1,):
+            raise ValueError(f"normalizer count: expected shape (1,), got {state['count'].shape}")
         for key in ("sum", "sumsq"):
             if state[key].shape != (self.dim,):
                 raise ValueError(f"normalizer {key}: expected shape ({self.dim},), got {state[key].shape}")
@@ -45,6 +52,4 @@ class Normalizer:
         self.sum = np.asarray(state["sum"], dtype=np.float64).copy()
         self.sumsq = np.asarray(state["sumsq"], dtype=np.float64).copy()
         if self.count > 0:
-            self.mean = self.sum / self.count
-            var = np.maximum(self.sumsq / self.count - np.square(self.mean), 0.0)
-            self.std = np.maximum(np.sqrt(var), self.eps)
+            self._refresh()

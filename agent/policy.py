@@ -76,17 +76,10 @@ def load_policy(path: str | Path) -> Policy:
         )
     actor = Actor(obs_dim + goal_dim, act_dim, hidden, layers)
     ckpt.load_module("actor", actor, tensors, str(directory))
-    norms = []
-    for name, dim in (("obs_norm", obs_dim), ("goal_norm", goal_dim)):
-        norm = Normalizer(dim, clip)
-        try:
-            norm.load_state({k: tensors[f"{name}.{k}"] for k in ("count", "sum", "sumsq")})
-        except KeyError as e:
-            raise ckpt.CheckpointError(f"{directory}: missing normalizer tensor {e}") from None
-        except ValueError as e:
-            raise ckpt.CheckpointError(f"{directory}: {e}") from None
-        norms.append(norm)
-    return Policy(actor, norms[0], norms[1], space, meta)
+    obs_norm, goal_norm = Normalizer(obs_dim, clip), Normalizer(goal_dim, clip)
+    ckpt.load_normalizer("obs_norm", obs_norm, tensors, str(directory))
+    ckpt.load_normalizer("goal_norm", goal_norm, tensors, str(directory))
+    return Policy(actor, obs_norm, goal_norm, space, meta)
 
 
 def _field(meta: dict, name: str, kind: type, where: str):

@@ -302,9 +302,12 @@ class Trainer:
         because resuming reads only `resume/`.
         """
         a = self.agent
-        policy = {**ckpt.module_arrays("actor", a.actor), **ckpt.module_arrays("critic", a.critic)}
-        for name, norm in (("obs_norm", a.obs_norm), ("goal_norm", a.goal_norm)):
-            policy.update({f"{name}.{k}": v for k, v in norm.state().items()})
+        policy = {
+            **ckpt.module_arrays("actor", a.actor),
+            **ckpt.module_arrays("critic", a.critic),
+            **ckpt.normalizer_arrays("obs_norm", a.obs_norm),
+            **ckpt.normalizer_arrays("goal_norm", a.goal_norm),
+        }
         state = {
             **policy,
             **ckpt.module_arrays("actor_target", a.actor_target),
@@ -335,8 +338,8 @@ class Trainer:
         src = str(self.run_dir / "resume")
         for name in ("actor", "critic", "actor_target", "critic_target"):
             ckpt.load_module(name, getattr(a, name), state, src)
-        for name, norm in (("obs_norm", a.obs_norm), ("goal_norm", a.goal_norm)):
-            norm.load_state({k: state[f"{name}.{k}"] for k in ("count", "sum", "sumsq")})
+        ckpt.load_normalizer("obs_norm", a.obs_norm, state, src)
+        ckpt.load_normalizer("goal_norm", a.goal_norm, state, src)
         for name, opt in a.optimizers().items():
             load_optimizer_arrays(name, opt, state)
         self.buffer.load_state({k[len("replay.") :]: v for k, v in state.items() if k.startswith("replay.")})
@@ -396,8 +399,8 @@ def load_weights_into(agent: DDPG, path: Path, space: GoalSpace) -> None:
         ckpt.load_module(name, getattr(agent, name), tensors, str(directory))
     agent.actor_target.load_state_dict(agent.actor.state_dict())
     agent.critic_target.load_state_dict(agent.critic.state_dict())
-    for name, norm in (("obs_norm", agent.obs_norm), ("goal_norm", agent.goal_norm)):
-        norm.load_state({k: tensors[f"{name}.{k}"] for k in ("count", "sum", "sumsq")})
+    ckpt.load_normalizer("obs_norm", agent.obs_norm, tensors, str(directory))
+    ckpt.load_normalizer("goal_norm", agent.goal_norm, tensors, str(directory))
 
 
 def resume_config(run_dir: Path) -> TrainConfig:

@@ -11,6 +11,7 @@ import numpy as np
 
 from agent.checkpoint import read_tensor_dir, resolve_checkpoint
 from agent.policy import load_policy
+from app.jobs import train_command
 from tests.conftest import REPO, TINY_ARGS
 
 TINY = [*TINY_ARGS, "--threads", "1", "--no-progress"]
@@ -31,21 +32,7 @@ def _wait_progress(run, episodes, proc, timeout=240.0):
 def test_kill_9_at_random_moments(tmp_path):
     run = tmp_path / "run"
     rng = np.random.default_rng(0)
-    start = [
-        sys.executable,
-        "-m",
-        "app.cli",
-        "train",
-        "--env",
-        "reach",
-        "--goal",
-        "grip",
-        "--episodes",
-        "400",
-        "--out",
-        str(run),
-        *TINY,
-    ]
+    start = train_command("reach", "grip", "futureactual", 0, "cpu", 400, ["--out", str(run), *TINY])
     seen = []
     last = 0
     for _ in range(6):

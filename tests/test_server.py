@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from app.jobs import JobSpec, safe_child
+from app.jobs import JobSpec, safe_child, train_command
 from app.server import Lab, Session
 from tests.conftest import TINY_ARGS, HeadlessClient, free_port, wait_for
 
@@ -205,20 +205,7 @@ def test_cli_reports_os_errors_and_public_host_warning(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
     r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "app.cli",
-            "train",
-            "--env",
-            "reach",
-            "--goal",
-            "grip",
-            "--episodes",
-            "2",
-            "--out",
-            str(blocker / "run"),
-        ],
+        train_command("reach", "grip", "futureactual", 0, "cpu", 2, ["--out", str(blocker / "run")]),
         cwd=REPO,
         capture_output=True,
         text=True,

@@ -1,0 +1,126 @@
+"""Wall-clock minutes to 0.9 coarse test success on FetchPush (OBJGRIP, futureactual).
+
+    .venv/bin/python bench/end_to_end.py --preset cpu --seeds 0 1     # ~25 minutes here
+    .venv/bin/python bench/end_to_end.py --summarize-only             # table + plot from runs/e2e
+
+Each seed trains alone (run it on an otherwise idle machine) into
+`runs/e2e/<preset>-s<seed>` and stops at the first evaluation (24 episodes) at or
+above the target. Minutes are the run's own `wall_s` at that evaluation: collection,
+learning and evaluation, not process start-up. A Stable-Baselines3 baseline from
+`bench/sb3_baseline.py` (its own venv) is added to the table and plot when its
+`runs/e2e/sb3-s*/metrics.jsonl` exist.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from agent.config import preset  # noqa: E402
+from agent.train import Trainer  # noqa: E402
+from bench.results import write_block  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+RUNS = ROOT / "runs" / "e2e"
+PNG = ROOT / "docs" / "end-to-end-push.png"
+
+
+class Reached(Exception):
+    """The target success was reached: stop the run (its checkpoint is already saved)."""
+
+
+def train(preset_name: str, seed: int, episodes: int, target: float) -> None:
+    cfg = preset(preset_name, "push", goal="objgrip", relabel="futureactual", seed=seed, episodes=episodes)
+    run = RUNS / f"{preset_name}-s{seed}"
+    if (run / "metrics.jsonl").exists():
+        print(f"{run}: exists, skipped (delete it to rerun)")
+        return
+
+    def stop(_t: Trainer, last: dict) -> None:
+        if last.get("test_success", 0.0) >= target:
+            raise Reached
+
+    try:
+        Trainer(cfg, run).run(progress=stop)
+    except Reached:
+        pass
+    print(f"{run}: done", flush=True)
+
+
+def curves() -> dict[str, list[dict]]:
+    out = {}
+    for f in sorted(RUNS.glob("*/metrics.jsonl")):
+        out[f.parent.name] = [json.loads(x) for x in f.read_text().splitlines() if x.strip()]
+    return out
+
+
+def first_reach(lines: list[dict], target: float) -> dict | None:
+    return next((m for m in lines if m["test_success"] >= target), None)
+
+
+def summarize(target: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = curves()
+    if not runs:
+        print(f"no runs under {RUNS}")
+        return
+    fig, ax = plt.subplots(figsize=(7, 4))
+    rows = []
+    for name, lines in runs.items():
+        ax.plot([m["wall_s"] / 60 for m in lines], [m["test_success"] for m in lines], marker=".", label=name)
+        hit = first_reach(lines, target)
+        last = lines[-1]
+        rows.append(
+            f"| {name} | {hit['wall_s'] / 60:.1f} | {hit['episodes']} | {hit['env_steps']} |"
+            if hit
+            else f"| {name} | not reached in {last['wall_s'] / 60:.1f} (best "
+            f"{max(m['test_success'] for m in lines):.2f}) | - ({last['episodes']} run) | - |"
+        )
+    ax.axhline(target, color="grey", lw=0.8, ls="--")
+    ax.set_xlabel("wall-clock minutes (this machine)")
+    ax.set_ylabel("coarse test success")
+    ax.set_title("FetchPush, OBJGRIP-fa: success against wall-clock time")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(PNG, dpi=110)
+    lines = [
+        "Commands: `.venv/bin/python bench/end_to_end.py --preset cpu --seeds 0 1`, then "
+        "`/tmp/sb3venv/bin/python bench/sb3_baseline.py --seed 0 --minutes 20` (see its docstring for the "
+        f"venv), then `.venv/bin/python bench/end_to_end.py --summarize-only` ({time.strftime('%Y-%m-%d')}, "
+        f"{platform.processor() or platform.machine()}, each run alone on the machine).",
+        "",
+        "![success against wall-clock](end-to-end-push.png)",
+        "",
+        f"| run | minutes to {target} | episodes | env steps |",
+        "|---|---|---|---|",
+        *rows,
+    ]
+    write_block("end-to-end", "End to end: minutes to 0.9 on FetchPush", lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--preset", default="cpu")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--episodes", type=int, default=2000, help="budget per seed if the target is not reached")
+    ap.add_argument("--target", type=float, default=0.9)
+    ap.add_argument("--summarize-only", action="store_true")
+    args = ap.parse_args()
+    if not args.summarize_only:
+        for seed in args.seeds:
+            train(args.preset, seed, args.episodes, args.target)
+    summarize(args.target)
+
+
+if __name__ == "__main__":
+    main()

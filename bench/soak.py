@@ -1,0 +1,211 @@
+"""Many browser tabs on one lab: each sets random goals and plays rollouts, for minutes.
+
+    .venv/bin/python bench/soak.py --clients 10 --minutes 10     # writes docs/RESULTS.md
+
+Starts `protoge lab` as its own process (so its memory is measured alone), opens
+`--clients` tabs in headless Chromium (Debian's /usr/bin/chromium) and cycles every
+tab through Random goal -> Play -> wait for "Final:". Every tab must show its own
+goal and never an error. The lab's resident memory is sampled every 15 s; "flat"
+means the last third of the samples is within 10 % of the first sample after warm-up.
+tests/test_load.py runs one cycle of the same harness with 10 tabs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from bench.results import write_block  # noqa: E402
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+FLAGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+]
+GOAL_TEXT = re.compile(r"goal \[[^\]]*\]")
+
+
+@contextmanager
+def browser(viewport: tuple[int, int] = (640, 420)):
+    """One headless Chromium with a fresh profile; tabs come from `new_page()`."""
+    from playwright.sync_api import sync_playwright
+
+    profile = tempfile.mkdtemp(prefix="chromium-profile-")
+    try:
+        with sync_playwright() as p:
+            ctx = p.chromium.launch_persistent_context(
+                profile,
+                executable_path=CHROMIUM,
+                headless=True,
+                args=FLAGS,
+                viewport={"width": viewport[0], "height": viewport[1]},
+            )
+            try:
+                yield ctx
+            finally:
+                ctx.close()
+    finally:
+        shutil.rmtree(profile, ignore_errors=True)
+
+
+def open_tabs(ctx, url: str, n: int, timeout_ms: int = 120_000) -> list:
+    pages = []
+    for _ in range(n):
+        page = ctx.new_page()
+        page.goto(url)
+        pages.append(page)
+    for page in pages:
+        page.get_by_text("Goal space: OBJGRIP").first.wait_for(timeout=timeout_ms)
+    return pages
+
+
+def goal_text(page) -> str | None:
+    m = GOAL_TEXT.search(page.inner_text("body"))
+    return m.group(0) if m else None
+
+
+def cycle(pages: list, timeout_ms: int = 120_000) -> list[dict]:
+    """Random goal, then Play, in every tab; returns what each tab shows at the end."""
+    before = [goal_text(p) for p in pages]
+    for page in pages:
+        page.get_by_role("button", name="Random goal").click()
+    for page, old in zip(pages, before, strict=True):
+        deadline = time.monotonic() + timeout_ms / 1000
+        while goal_text(page) in (None, old) and time.monotonic() < deadline:
+            page.wait_for_timeout(100)
+        page.get_by_text("press Play").first.wait_for(timeout=timeout_ms)
+    for page in pages:
+        page.get_by_role("button", name="Play").click()
+    out = []
+    for page in pages:
+        page.get_by_text("Final:").first.wait_for(timeout=timeout_ms)
+        body = page.inner_text("body")
+        out.append(
+            {
+                "goal": goal_text(page),
+                "final": "success" if "Final: success" in body else "failure",
+                "error": "Error:" in body or "Refused:" in body,
+            }
+        )
+    return out
+
+
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    raise RuntimeError(f"no VmRSS for pid {pid}")
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def soak(clients: int, minutes: float) -> dict:
+    port = free_port()
+    runs = Path(tempfile.mkdtemp(prefix="soak-runs-"))
+    lab = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "lab", "--port", str(port), "--runs", str(runs)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        assert lab.stdout is not None
+        line = lab.stdout.readline()
+        if "ProtoGE Lab at" not in line:
+            raise RuntimeError(f"lab did not start: {line}")
+        url = f"http://127.0.0.1:{port}"
+        samples: list[tuple[float, float]] = []
+        rollouts, errors, crosstalk = 0, 0, 0
+        with browser() as ctx:
+            pages = open_tabs(ctx, url, clients)
+            t0 = last_sample = time.monotonic()
+            samples.append((0.0, rss_mb(lab.pid)))
+            while time.monotonic() - t0 < minutes * 60:
+                shown = cycle(pages)
+                rollouts += len(shown)
+                errors += sum(s["error"] for s in shown)
+                goals = [s["goal"] for s in shown]
+                crosstalk += len(goals) - len(set(goals))  # two tabs showing one goal
+                if time.monotonic() - last_sample >= 15:
+                    last_sample = time.monotonic()
+                    samples.append((last_sample - t0, rss_mb(lab.pid)))
+                    print(
+                        f"{samples[-1][0]:6.0f} s  rollouts {rollouts}  rss {samples[-1][1]:.0f} MB",
+                        flush=True,
+                    )
+            samples.append((time.monotonic() - t0, rss_mb(lab.pid)))
+        if lab.poll() is not None:
+            raise RuntimeError("the lab died during the soak")
+    finally:
+        lab.terminate()
+        lab.wait(timeout=30)
+        shutil.rmtree(runs, ignore_errors=True)
+    warm = [m for t, m in samples if t >= 60] or [samples[-1][1]]
+    tail = warm[-max(1, len(warm) // 3) :]
+    return {
+        "clients": clients,
+        "minutes": minutes,
+        "rollouts": rollouts,
+        "errors": errors,
+        "crosstalk": crosstalk,
+        "rss_first": samples[0][1],
+        "rss_after_warmup": warm[0],
+        "rss_max_tail": max(tail),
+        "rss_last": samples[-1][1],
+        "flat": max(tail) <= 1.10 * warm[0],
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--clients", type=int, default=10)
+    ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--no-write", action="store_true")
+    args = ap.parse_args()
+    if not Path(CHROMIUM).exists():
+        sys.exit("chromium not installed (apt-get install -y chromium)")
+    r = soak(args.clients, args.minutes)
+    print(r)
+    lines = [
+        f"Command: `.venv/bin/python bench/soak.py --clients {args.clients} --minutes {args.minutes:g}` "
+        f"({time.strftime('%Y-%m-%d')}, {os.cpu_count()} cores; lab and Chromium on the same machine).",
+        "",
+        "| tabs | minutes | rollouts played | errors shown | tabs sharing a goal "
+        "| lab RSS start / after 1 min / max of last third / end (MB) | memory flat (<= +10 %) |",
+        "|---|---|---|---|---|---|---|",
+        f"| {r['clients']} | {r['minutes']:g} | {r['rollouts']} | {r['errors']} | {r['crosstalk']} | "
+        f"{r['rss_first']:.0f} / {r['rss_after_warmup']:.0f} / {r['rss_max_tail']:.0f} / "
+        f"{r['rss_last']:.0f} | "
+        f"{'yes' if r['flat'] else 'no'} |",
+    ]
+    if not args.no_write:
+        write_block("soak", "Load: browser tabs on one lab (soak)", lines)
+
+
+if __name__ == "__main__":
+    main()
