@@ -379,9 +379,14 @@ def truncate_metrics(path: Path, episodes: int) -> None:
     """Drop metric lines written after the state a run resumes from."""
     if not path.exists():
         return
-    keep = [
-        ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["episodes"] <= episodes
-    ]
+    keep = []
+    for ln in path.read_text().splitlines():
+        try:
+            if json.loads(ln)["episodes"] <= episodes:
+                keep.append(ln)
+        except (json.JSONDecodeError, KeyError, TypeError):
+            pass  # a line torn by a crash or a full disk
+
     ckpt.atomic_write_bytes(path, ("\n".join(keep) + "\n" if keep else "").encode())
 
 

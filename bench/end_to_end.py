@@ -1,6 +1,7 @@
 """Wall-clock minutes to 0.9 coarse test success on FetchPush (OBJGRIP, futureactual).
 
     .venv/bin/python bench/end_to_end.py --preset cpu --seeds 0 1     # ~25 minutes here
+    .venv/bin/python bench/end_to_end.py --preset cpu --seeds 0 --overlap --threads 1
     .venv/bin/python bench/end_to_end.py --summarize-only             # table + plot from runs/e2e
 
 Each seed trains alone (run it on an otherwise idle machine) into
@@ -35,9 +36,12 @@ class Reached(Exception):
     """The target success was reached: stop the run (its checkpoint is already saved)."""
 
 
-def train(preset_name: str, seed: int, episodes: int, target: float) -> None:
-    cfg = preset(preset_name, "push", goal="objgrip", relabel="futureactual", seed=seed, episodes=episodes)
-    run = RUNS / f"{preset_name}-s{seed}"
+def train(preset_name: str, seed: int, episodes: int, target: float, overrides: dict) -> None:
+    cfg = preset(
+        preset_name, "push", goal="objgrip", relabel="futureactual", seed=seed, episodes=episodes, **overrides
+    )
+    tag = "".join(f"-{k}{'' if v is True else v}" for k, v in sorted(overrides.items()))
+    run = RUNS / f"{preset_name}{tag}-s{seed}"
     if (run / "metrics.jsonl").exists():
         print(f"{run}: exists, skipped (delete it to rerun)")
         return
@@ -94,7 +98,8 @@ def summarize(target: float) -> None:
     fig.tight_layout()
     fig.savefig(PNG, dpi=110)
     lines = [
-        "Commands: `.venv/bin/python bench/end_to_end.py --preset cpu --seeds 0 1`, then "
+        "Commands: `.venv/bin/python bench/end_to_end.py --preset cpu --seeds 0 1` (and "
+        "`--seeds 0 --overlap --threads 1` for the overlap row), then "
         "`/tmp/sb3venv/bin/python bench/sb3_baseline.py --seed 0 --minutes 20` (see its docstring for the "
         f"venv), then `.venv/bin/python bench/end_to_end.py --summarize-only` ({time.strftime('%Y-%m-%d')}, "
         f"{platform.processor() or platform.machine()}, each run alone on the machine).",
@@ -114,11 +119,18 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--episodes", type=int, default=2000, help="budget per seed if the target is not reached")
     ap.add_argument("--target", type=float, default=0.9)
+    ap.add_argument("--overlap", action="store_true", help="collector thread beside the learner")
+    ap.add_argument("--threads", type=int, default=None, help="torch threads (default: the preset's)")
     ap.add_argument("--summarize-only", action="store_true")
     args = ap.parse_args()
+    overrides: dict = {}
+    if args.overlap:
+        overrides["overlap"] = True
+    if args.threads is not None:
+        overrides["threads"] = args.threads
     if not args.summarize_only:
         for seed in args.seeds:
-            train(args.preset, seed, args.episodes, args.target)
+            train(args.preset, seed, args.episodes, args.target, overrides)
     summarize(args.target)
 
 

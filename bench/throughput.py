@@ -6,8 +6,8 @@ Measures, for each preset on FetchPush (OBJGRIP, futureactual):
 - collection: environment transitions/s of the N lockstep envs with the actor acting;
 - learning: gradient steps/s (and replayed samples/s) of the DDPG update on batches
   relabelled from a filled buffer, the way the training loop calls it;
-- the training rate that follows: transitions/s of the whole loop at the preset's
-  update-to-data ratio (one process, so the two add up in time).
+- the training rate that follows from those two if they add up in time, and the
+  measured rate of the real loop, sequential and with the collector thread (overlap).
 Run it on an otherwise idle machine: every number is wall-clock.
 """
 
@@ -28,9 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from agent.config import cpu, paper  # noqa: E402
 from agent.relabel import sample_batch  # noqa: E402
 from agent.train import Trainer  # noqa: E402
-
-RESULTS = Path(__file__).resolve().parent.parent / "docs" / "RESULTS.md"
-BEGIN, END = "<!-- bench:throughput:begin -->", "<!-- bench:throughput:end -->"
+from bench.results import write_block  # noqa: E402
 
 
 def measure(cfg, seconds: float) -> dict[str, float]:
@@ -66,6 +64,37 @@ def measure(cfg, seconds: float) -> dict[str, float]:
     }
 
 
+def loop_rates(seconds: float, rounds: int = 2) -> dict[str, float]:
+    """Transitions/s of the real training loop (collect + learn) at the cpu preset's ratio."""
+    modes = {
+        "sequential, 2 threads": dict(overlap=False, threads=2),
+        "overlap, learner 1 thread": dict(overlap=True, threads=1),
+        "overlap, learner 2 threads": dict(overlap=True, threads=2),
+    }
+    trainers = {}
+    dirs = []
+    for name, kw in modes.items():
+        d = tempfile.TemporaryDirectory()
+        dirs.append(d)
+        t = Trainer(cpu("push", **kw), Path(d.name))
+        while t.env_steps <= t.cfg.warmup_transitions:  # past warm-up: learning from here on
+            t.collect_episodes([])
+        trainers[name] = t
+    best = dict.fromkeys(modes, 0.0)
+    for _ in range(rounds):
+        for name, t in trainers.items():
+            torch.set_num_threads(t.cfg.threads)
+            steps0, t0 = t.env_steps, time.perf_counter()
+            while time.perf_counter() - t0 < seconds / rounds:
+                t.collect_episodes([])
+            best[name] = max(best[name], (t.env_steps - steps0) / (time.perf_counter() - t0))
+            print(name, round(best[name], 1), flush=True)
+    for d in dirs:
+        d.cleanup()
+    torch.set_num_threads(2)
+    return best
+
+
 def learner_grid(seconds: float) -> list[tuple[int, int, str, float]]:
     """Replayed samples/s of one update by (width, batch, amp): what the cpu preset picks from."""
     out = []
@@ -95,7 +124,6 @@ def main() -> None:
         rows.append((name, cfg, r))
         print(name, {k: round(v, 1) for k, v in r.items()}, flush=True)
     lines = [
-        BEGIN,
         f"Command: `.venv/bin/python bench/throughput.py --seconds {args.seconds:g}"
         f"{' --grid' if args.grid else ''}` "
         f"({time.strftime('%Y-%m-%d')}, {platform.processor() or platform.machine()}, "
@@ -111,6 +139,16 @@ def main() -> None:
             f"{r['collect_transitions_s']:.0f} | {r['updates_s']:.1f} | {r['samples_s']:.0f} | "
             f"{r['train_transitions_s']:.0f} |"
         )
+    lines += [
+        "",
+        "The whole training loop at the cpu preset's ratio (Trainer.collect_episodes after warm-up, "
+        "measured interleaved, best of 2 rounds): sequential learning vs the collector thread "
+        "(`--overlap true`) beside the learner.",
+        "",
+        "| loop | training transitions/s |",
+        "|---|---|",
+    ]
+    lines += [f"| {k} | {v:.0f} |" for k, v in loop_rates(args.seconds).items()]
     if args.grid:
         lines += [
             "",
@@ -121,16 +159,8 @@ def main() -> None:
             "|---|---|---|---|",
         ]
         lines += [f"| {h} | {b} | {a} | {v:.0f} |" for h, b, a, v in learner_grid(args.seconds / 2)]
-    lines.append(END)
     if not args.no_write:
-        text = RESULTS.read_text() if RESULTS.exists() else "# Results\n\n"
-        block = "\n".join(lines)
-        if BEGIN in text:
-            text = text[: text.index(BEGIN)] + block + text[text.index(END) + len(END) :]
-        else:
-            text += "\n## Training throughput\n\n" + block + "\n"
-        RESULTS.write_text(text)
-        print(f"wrote {RESULTS}")
+        write_block("throughput", "Training throughput", lines)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,100 @@
+"""Disk-full and read-only runs dirs on real filesystems (a small tmpfs), not permission bits.
+
+Root ignores permission bits, so these mount a tmpfs (root or CAP_SYS_ADMIN needed;
+skipped with the reason elsewhere). A failed save must give one clear error and leave
+the last good checkpoint and resume state intact, so nothing is lost.
+"""
+
+import subprocess
+import sys
+
+import pytest
+
+from agent.checkpoint import read_tensor_dir, resolve_checkpoint
+from agent.policy import load_policy
+from app.jobs import train_command
+from tests.conftest import REPO, TINY_ARGS
+
+
+def _mount(point, *options):
+    return subprocess.run(["mount", *options, str(point)], capture_output=True, text=True)
+
+
+@pytest.fixture
+def small_fs(tmp_path):
+    point = tmp_path / "fs"
+    point.mkdir()
+    r = _mount(point, "-t", "tmpfs", "-o", "size=4m", "tmpfs")
+    if r.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here (needs root or CAP_SYS_ADMIN): {r.stderr.strip()}")
+    yield point
+    subprocess.run(["umount", "-l", str(point)], capture_output=True)
+
+
+def _train(run, episodes, resume=False):
+    cmd = (
+        [sys.executable, "-m", "app.cli", "train", "--resume", str(run), "--episodes", str(episodes)]
+        if resume
+        else train_command("reach", "grip", "futureactual", 0, "cpu", episodes, ["--out", str(run), *TINY_ARGS])
+    )
+    return subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
+
+
+def _fill(fs, leave: int = 16384):
+    """Fill the filesystem but `leave` bytes: room for small JSON files, not a checkpoint."""
+    filler = fs / "filler"
+    with open(filler, "wb") as f:
+        try:
+            while True:
+                f.write(b"\0" * 4096)
+                f.flush()
+        except OSError:
+            pass
+    with open(filler, "r+b") as f:
+        f.truncate(max(0, filler.stat().st_size - leave))
+    return filler
+
+
+def _episodes(run, name):
+    return read_tensor_dir(resolve_checkpoint(run / name))[1]["episodes" if name == "checkpoint" else "counters"]
+
+
+def test_disk_full_gives_a_clear_error_and_loses_nothing(small_fs):
+    run = small_fs / "run"
+    assert _train(run, 4).returncode == 0
+    filler = _fill(small_fs)
+    r = _train(run, 8, resume=True)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert "No space left on device" in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]
+    # The last good state is untouched and still loads; no half-written temp dirs remain.
+    assert _episodes(run, "checkpoint") == 4
+    assert _episodes(run, "resume")["episodes"] == 4
+    load_policy(run)
+    assert not [p.name for p in run.iterdir() if ".new." in p.name or ".tmp." in p.name]
+    # With space again, the run continues from where it was.
+    filler.unlink()
+    r = _train(run, 8, resume=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert _episodes(run, "checkpoint") == 8
+
+
+def test_read_only_runs_dir_gives_a_clear_error_and_still_evaluates(small_fs):
+    run = small_fs / "run"
+    assert _train(run, 4).returncode == 0
+    r = _mount(small_fs, "-o", "remount,ro")
+    assert r.returncode == 0, r.stderr
+    r = _train(run, 8, resume=True)
+    assert r.returncode == 2 and "Read-only file system" in r.stderr, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr
+    fresh = _train(small_fs / "new-run", 4)
+    assert fresh.returncode == 2 and "Read-only file system" in fresh.stderr, fresh.stderr[-2000:]
+    # Reading is unaffected: the agent in the read-only dir still evaluates.
+    e = subprocess.run(
+        [sys.executable, "-m", "app.cli", "eval", str(run), "--episodes", "2"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert e.returncode == 0, e.stderr[-2000:]
+    assert _episodes(run, "checkpoint") == 4
