@@ -77,9 +77,14 @@ def open_tabs(ctx, url: str, n: int, timeout_ms: int = 120_000) -> list:
     return pages
 
 
+def squash(text: str) -> str:
+    """Whitespace as the browser renders it (markdown collapses runs of spaces)."""
+    return " ".join(text.split())
+
+
 def goal_text(page) -> str | None:
     m = GOAL_TEXT.search(page.inner_text("body"))
-    return m.group(0) if m else None
+    return squash(m.group(0)) if m else None
 
 
 def cycle(pages: list, timeout_ms: int = 120_000) -> list[dict]:
@@ -87,9 +92,11 @@ def cycle(pages: list, timeout_ms: int = 120_000) -> list[dict]:
     before = [goal_text(p) for p in pages]
     for page in pages:
         page.get_by_role("button", name="Random goal").click()
-    for page, old in zip(pages, before, strict=True):
+    for k, (page, old) in enumerate(zip(pages, before, strict=True)):
         deadline = time.monotonic() + timeout_ms / 1000
-        while goal_text(page) in (None, old) and time.monotonic() < deadline:
+        while goal_text(page) in (None, old):
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"tab {k}: Random goal did not change the goal ({old})")
             page.wait_for_timeout(100)
         page.get_by_text("press Play").first.wait_for(timeout=timeout_ms)
     for page in pages:

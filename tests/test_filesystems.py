@@ -35,7 +35,9 @@ def _train(run, episodes, resume=False):
     cmd = (
         [sys.executable, "-m", "app.cli", "train", "--resume", str(run), "--episodes", str(episodes)]
         if resume
-        else train_command("reach", "grip", "futureactual", 0, "cpu", episodes, ["--out", str(run), *TINY_ARGS])
+        else train_command(
+            "reach", "grip", "futureactual", 0, "cpu", episodes, ["--out", str(run), *TINY_ARGS]
+        )
     )
     return subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
 
@@ -43,11 +45,10 @@ def _train(run, episodes, resume=False):
 def _fill(fs, leave: int = 16384):
     """Fill the filesystem but `leave` bytes: room for small JSON files, not a checkpoint."""
     filler = fs / "filler"
-    with open(filler, "wb") as f:
+    with open(filler, "wb", buffering=0) as f:
         try:
             while True:
                 f.write(b"\0" * 4096)
-                f.flush()
         except OSError:
             pass
     with open(filler, "r+b") as f:
@@ -56,7 +57,9 @@ def _fill(fs, leave: int = 16384):
 
 
 def _episodes(run, name):
-    return read_tensor_dir(resolve_checkpoint(run / name))[1]["episodes" if name == "checkpoint" else "counters"]
+    return read_tensor_dir(resolve_checkpoint(run / name))[1][
+        "episodes" if name == "checkpoint" else "counters"
+    ]
 
 
 def test_disk_full_gives_a_clear_error_and_loses_nothing(small_fs):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from app.server import Lab
-from bench.soak import CHROMIUM, browser, cycle, open_tabs
+from bench.soak import CHROMIUM, browser, cycle, open_tabs, squash
 from tests.conftest import REPO, free_port, wait_for
 
 if not Path(CHROMIUM).exists():
@@ -26,13 +26,15 @@ def test_ten_tabs_set_goals_and_play_without_cross_talk(tmp_path, caplog):
         with browser() as ctx:
             pages = open_tabs(ctx, lab.url, TABS)
             assert wait_for(lambda: len(lab.sessions) == TABS, 30)
+            ids = set(lab.sessions)
             shown = cycle(pages)
+            assert set(lab.sessions) == ids, "a tab lost its session (reconnected) under load"
             sessions = list(lab.sessions.values())
             for s in sessions:
                 s.wait_idle()
             # Each session's own goal, as its tab prints it; random goals never coincide.
-            by_goal = {"goal " + np.array2string(s.sim.goal, precision=3): s for s in sessions}
-            assert len(by_goal) == TABS
+            by_goal = {squash("goal " + np.array2string(s.sim.goal, precision=3)): s for s in sessions}
+            assert len(by_goal) == TABS, sorted(by_goal)
             assert sorted(x["goal"] for x in shown) == sorted(by_goal)
             for x in shown:
                 s = by_goal[x["goal"]]
