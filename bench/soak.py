@@ -19,6 +19,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -142,9 +143,13 @@ def soak(clients: int, minutes: float) -> dict:
     )
     try:
         assert lab.stdout is not None
-        line = lab.stdout.readline()
-        if "ProtoGE Lab at" not in line:
-            raise RuntimeError(f"lab did not start: {line}")
+        seen = []
+        while not any("ProtoGE Lab at" in ln for ln in seen):  # viser prints its banner first
+            line = lab.stdout.readline()
+            if not line or len(seen) > 50:
+                raise RuntimeError("lab did not start:\n" + "".join(seen))
+            seen.append(line)
+        threading.Thread(target=lab.stdout.read, daemon=True).start()  # keep the pipe drained
         url = f"http://127.0.0.1:{port}"
         samples: list[tuple[float, float]] = []
         rollouts, errors, crosstalk = 0, 0, 0

@@ -276,3 +276,26 @@ def test_closing_a_tab_mid_rollout_leaks_nothing(lab):
         assert t.policy is not None
     finally:
         t.close()
+
+
+def test_a_corrupt_agent_is_refused_and_the_tab_keeps_working(lab, tiny_checkpoints):
+    """Someone else's broken checkpoint in the runs dir: one clear message, nothing else breaks."""
+    import shutil
+
+    broken = lab.runs_dir / "broken" / "checkpoint"
+    shutil.copytree(tiny_checkpoints / "push-objgrip-futureactual" / "checkpoint", broken)
+    weights = broken / "weights.safetensors"
+    weights.write_bytes(weights.read_bytes()[:100])  # truncated; meta.json still reads fine
+    assert "runs/broken" in lab.agent_names("push")  # listed: only loading reveals the damage
+    s = session(lab)
+    try:
+        s.enqueue("load_agent", "runs/broken")
+        s.wait_idle()
+        assert "Refused" in s.message.content and "broken" in s.message.content
+        s.enqueue("load_agent", "push-objgrip-futureactual")
+        s.enqueue("random_goal")
+        s.enqueue("play")
+        s.wait_idle()
+        assert s.rollout is not None and len(s.rollout.success) == 51
+    finally:
+        s.close()
