@@ -282,8 +282,10 @@ def test_a_corrupt_agent_is_refused_and_the_tab_keeps_working(lab, tiny_checkpoi
     """Someone else's broken checkpoint in the runs dir: one clear message, nothing else breaks."""
     import shutil
 
+    from agent.checkpoint import resolve_checkpoint
+
     broken = lab.runs_dir / "broken" / "checkpoint"
-    shutil.copytree(tiny_checkpoints / "push-objgrip-futureactual" / "checkpoint", broken)
+    shutil.copytree(resolve_checkpoint(tiny_checkpoints / "push-objgrip-futureactual"), broken)
     weights = broken / "weights.safetensors"
     weights.write_bytes(weights.read_bytes()[:100])  # truncated; meta.json still reads fine
     assert "runs/broken" in lab.agent_names("push")  # listed: only loading reveals the damage
