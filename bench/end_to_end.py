@@ -78,10 +78,16 @@ def summarize(target: float) -> None:
     if not runs:
         print(f"no runs under {RUNS}")
         return
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, (ax, ax_ep) = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
     rows = []
     for name, lines in runs.items():
-        ax.plot([m["wall_s"] / 60 for m in lines], [m["test_success"] for m in lines], marker=".", label=name)
+        label = name + (" (SB3 DDPG+HER, coarse goal)" if name.startswith("sb3") else " (OBJGRIP-fa)")
+        ax.plot(
+            [m["wall_s"] / 60 for m in lines], [m["test_success"] for m in lines], marker=".", label=label
+        )
+        ax_ep.plot(
+            [m["episodes"] for m in lines], [m["test_success"] for m in lines], marker=".", label=label
+        )
         hit = first_reach(lines, target)
         last = lines[-1]
         rows.append(
@@ -90,11 +96,13 @@ def summarize(target: float) -> None:
             else f"| {name} | not reached in {last['wall_s'] / 60:.1f} (best "
             f"{max(m['test_success'] for m in lines):.2f}) | - ({last['episodes']} run) | - |"
         )
-    ax.axhline(target, color="grey", lw=0.8, ls="--")
+    for a in (ax, ax_ep):
+        a.axhline(target, color="grey", lw=0.8, ls="--")
     ax.set_xlabel("wall-clock minutes (this machine)")
-    ax.set_ylabel("coarse test success")
-    ax.set_title("FetchPush, OBJGRIP-fa: success against wall-clock time")
-    ax.legend(fontsize=8)
+    ax_ep.set_xlabel("training episodes")
+    ax.set_ylabel("coarse test success (24 episodes)")
+    ax_ep.legend(fontsize=8)
+    fig.suptitle("FetchPush: success against wall-clock time and episodes")
     fig.tight_layout()
     fig.savefig(PNG, dpi=110)
     lines = [
@@ -102,7 +110,7 @@ def summarize(target: float) -> None:
         "`--seeds 0 --overlap --threads 1` for the overlap row), then "
         "`/tmp/sb3venv/bin/python bench/sb3_baseline.py --seed 0 --minutes 20` (see its docstring for the "
         f"venv), then `.venv/bin/python bench/end_to_end.py --summarize-only` ({time.strftime('%Y-%m-%d')}, "
-        f"{platform.processor() or platform.machine()}, each run alone on the machine).",
+        f"{platform.processor() or platform.machine()}; which runs had the machine alone is said below).",
         "",
         "![success against wall-clock](end-to-end-push.png)",
         "",
