@@ -4,28 +4,14 @@ Set PROTOGE_SCREENSHOT_DIR=docs to refresh the README's screenshots from this te
 """
 
 import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from app.server import Lab
+from bench.soak import CHROMIUM, browser
 from tests.conftest import REPO, free_port, wait_for
-
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-FLAGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--use-angle=swiftshader",
-    "--enable-unsafe-swiftshader",
-]
 
 if not Path(CHROMIUM).exists():
     if os.environ.get("CI"):
@@ -35,21 +21,12 @@ if not Path(CHROMIUM).exists():
 
 def test_click_a_goal_and_play_in_chromium(tmp_path):
     from PIL import Image
-    from playwright.sync_api import sync_playwright
 
     lab = Lab(port=free_port(), runs_dir=tmp_path / "runs", checkpoints_dir=REPO / "checkpoints")
     shots = Path(os.environ.get("PROTOGE_SCREENSHOT_DIR", tmp_path))
-    profile = tempfile.mkdtemp(prefix="chromium-profile-")
     try:
-        with sync_playwright() as p:
-            browser = p.chromium.launch_persistent_context(
-                profile,
-                executable_path=CHROMIUM,
-                headless=True,
-                args=FLAGS,
-                viewport={"width": 1280, "height": 800},
-            )
-            page = browser.new_page()
+        with browser((1280, 800)) as ctx:
+            page = ctx.new_page()
             page.goto(lab.url)
             page.wait_for_selector("canvas", timeout=60_000)
             page.get_by_text("Goal space: OBJGRIP").first.wait_for(timeout=60_000)
@@ -73,7 +50,5 @@ def test_click_a_goal_and_play_in_chromium(tmp_path):
             assert ("success" in label) or ("failure" in label)
             assert ("success" in label) == session.rollout.final_success
             page.screenshot(path=str(shots / "lab-rollout.png"))
-            browser.close()
     finally:
         lab.stop()
-        shutil.rmtree(profile, ignore_errors=True)
