@@ -145,6 +145,12 @@ def train_command(
     ]
 
 
+def resume_command(run_dir: Path, episodes: int | None = None) -> list[str]:
+    """The `protoge train --resume` child that continues a stopped run, optionally to a new budget."""
+    budget = [] if episodes is None else ["--episodes", str(episodes)]
+    return [sys.executable, "-m", "app.cli", "train", "--resume", str(run_dir), *budget, "--no-progress"]
+
+
 class Agents:
     """Trained agents the lab can play: `checkpoints/*` and `runs/*/checkpoint`."""
 

@@ -20,14 +20,13 @@ import itertools
 import json
 import os
 import subprocess
-import sys
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from agent.config import TrainConfig, preset
-from app.jobs import train_command
+from app.jobs import resume_command, train_command
 
 AXES = ("env", "goal", "relabel", "seed", "preset", "episodes", "init")
 REPO = Path(__file__).resolve().parent.parent
@@ -69,7 +68,7 @@ class RunSpec:
     def command(self) -> list[str]:
         d = self.run_dir
         if (d / "resume").exists() or (d / "resume.old").exists():
-            return [sys.executable, "-m", "app.cli", "train", "--resume", str(d), "--no-progress"]
+            return resume_command(d)
         extra = ["--out", str(d)]
         for k, v in self.overrides.items():
             extra += ["--" + k.replace("_", "-"), str(v)]

@@ -1,6 +1,5 @@
 """Shared fixtures: a tiny trained checkpoint and a headless lab."""
 
-import socket
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -9,6 +8,7 @@ import pytest
 
 from agent.config import cpu
 from agent.train import Trainer
+from bench.soak import free_port  # noqa: F401  (one definition; the tests import it from here)
 
 REPO = Path(__file__).resolve().parent.parent
 #: `protoge train` flags for a run that finishes in seconds (jobs, sweeps, fault tests).
@@ -26,12 +26,6 @@ TINY_ARGS = (
     "--n-envs",
     "2",
 )
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="session")

@@ -4,14 +4,13 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 
 import numpy as np
 
 from agent.checkpoint import read_tensor_dir, resolve_checkpoint
 from agent.policy import load_policy
-from app.jobs import train_command
+from app.jobs import resume_command, train_command
 from tests.conftest import REPO, TINY_ARGS
 
 TINY = [*TINY_ARGS, "--threads", "1", "--no-progress"]
@@ -37,11 +36,7 @@ def test_kill_9_at_random_moments(tmp_path):
     last = 0
     for _ in range(6):
         resuming = (run / "resume").exists() or (run / "resume.old").exists()
-        cmd = (
-            [sys.executable, "-m", "app.cli", "train", "--resume", str(run), "--no-progress"]
-            if resuming
-            else start
-        )
+        cmd = resume_command(run) if resuming else start
         (run / "progress.json").unlink(missing_ok=True)  # the child rewrites it on start
         proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         # Wait for progress past the last saved state (robust to a loaded machine), then
@@ -57,17 +52,7 @@ def test_kill_9_at_random_moments(tmp_path):
     assert seen == sorted(seen) and seen[0] >= 2 and seen[-1] > seen[0], seen  # progress survives kills
     # Metric lines never run ahead of the saved state after a resume.
     done = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "app.cli",
-            "train",
-            "--resume",
-            str(run),
-            "--episodes",
-            str(seen[-1] + 4),
-            "--no-progress",
-        ],
+        resume_command(run, seen[-1] + 4),
         cwd=REPO,
         capture_output=True,
         timeout=300,

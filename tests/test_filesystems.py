@@ -12,7 +12,7 @@ import pytest
 
 from agent.checkpoint import read_tensor_dir, resolve_checkpoint
 from agent.policy import load_policy
-from app.jobs import train_command
+from app.jobs import resume_command, train_command
 from tests.conftest import REPO, TINY_ARGS
 
 
@@ -33,7 +33,7 @@ def small_fs(tmp_path):
 
 def _train(run, episodes, resume=False):
     cmd = (
-        [sys.executable, "-m", "app.cli", "train", "--resume", str(run), "--episodes", str(episodes)]
+        resume_command(run, episodes)
         if resume
         else train_command(
             "reach", "grip", "futureactual", 0, "cpu", episodes, ["--out", str(run), *TINY_ARGS]
