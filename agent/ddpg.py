@@ -17,6 +17,7 @@ from torch import nn
 from agent.config import TrainConfig
 from agent.networks import Actor, Critic
 from agent.normalizer import Normalizer
+from agent.precision import WorkingParams
 from agent.relabel import Batch
 
 
@@ -48,6 +49,16 @@ class DDPG:
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor, fused=fused)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic, fused=fused)
         self.q_min = -1.0 / (1.0 - cfg.gamma)
+        self.compute_dtype = torch.bfloat16 if cfg.amp == "bf16" else torch.float32
+        self.working = {
+            name: WorkingParams(net, self.compute_dtype)
+            for name, net in (
+                ("actor", self.actor),
+                ("critic", self.critic),
+                ("actor_target", self.actor_target),
+                ("critic_target", self.critic_target),
+            )
+        }
         self.updates = 0
         self._norm_cache: tuple[int, torch.Tensor, torch.Tensor] | None = None
 
@@ -101,32 +112,25 @@ class DDPG:
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
         obs, goal, act, reward, next_obs = self.to_tensors(batch)
         reward = reward.squeeze(1)
-        x = self.inputs(obs, goal)
-        x_next = self.inputs(next_obs, goal)
-        cfg = self.cfg
+        dt, w, cfg = self.compute_dtype, self.working, self.cfg
+        x = self.inputs(obs, goal).to(dt)
+        x_next = self.inputs(next_obs, goal).to(dt)
 
-        with torch.no_grad(), self.autocast():
-            next_q = self.critic_target(x_next, self.actor_target(x_next)).float()
+        with torch.no_grad():
+            a_next = self.actor_target.apply_params(w["actor_target"].get(), x_next)
+            next_q = self.critic_target.apply_params(w["critic_target"].get(), x_next, a_next).float()
             target = (reward + cfg.gamma * next_q).clamp(self.q_min, 0.0)
 
-        with self.autocast():
-            q = self.critic(x, act).float()
+        q = self.critic.apply_params(w["critic"].get(), x, act.to(dt)).float()
         critic_loss = (q - target).pow(2).mean()
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_opt.step()
+        w["critic"].step(critic_loss, self.critic_opt)
 
-        # The actor's loss flows through the critic, but the critic's weights need no
-        # gradient here: freezing them skips a third of that backward pass.
-        self.critic.requires_grad_(False)
-        with self.autocast():
-            pi = self.actor(x)
-            q_pi = self.critic(x, pi).float()
+        # The actor's loss flows through the freshly stepped critic; its gradient is
+        # taken with respect to the actor's parameters only.
+        pi = self.actor.apply_params(w["actor"].get(), x)
+        q_pi = self.critic.apply_params(w["critic"].get(), x, pi).float()
         actor_loss = -q_pi.mean() + cfg.action_l2 * pi.float().pow(2).mean()
-        self.actor_opt.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        self.actor_opt.step()
-        self.critic.requires_grad_(True)
+        w["actor"].step(actor_loss, self.actor_opt)
 
         self.updates += 1
         if self.updates % cfg.target_every == 0:

@@ -1,6 +1,7 @@
 """Plot the reduced Figure 3 / Figure 4 sweeps and write their tables into docs/RESULTS.md.
 
     .venv/bin/protoge sweep experiments/fig3-push-reduced.json --workers 2
+    .venv/bin/protoge sweep experiments/fig3-pickandplace-reduced.json --workers 2
     .venv/bin/protoge sweep experiments/fig4-pushandreach-reduced.json --workers 2
     .venv/bin/python bench/figures.py
 
@@ -25,6 +26,13 @@ FIGURES = [
         "docs/fig3-push.png",
         "Figure 3 (reduced): FetchPush, cpu preset",
         "experiments/fig3-push-reduced.json",
+    ),
+    (
+        "fig3-pickandplace",
+        "runs/fig3-pickandplace",
+        "docs/fig3-pickandplace.png",
+        "Figure 3 (reduced): FetchPickAndPlace, cpu preset",
+        "experiments/fig3-pickandplace-reduced.json",
     ),
     (
         "fig4",

@@ -1,0 +1,67 @@
+"""Working copies of a net's parameters in the compute dtype: bf16 without autocast.
+
+Autocast re-casts every Linear weight to bf16 on every forward pass and every weight
+gradient back to fp32 one tensor at a time: about 110 small casts per DDPG update at
+the paper's size. Here the fp32 parameters stay the optimizer's masters; the Linear
+weights get one bf16 copy, re-cast with a single foreach copy after each optimizer
+step (target nets: after each polyak step), and the gradients go back to the masters
+with a single foreach copy. The maths is autocast's: the same bf16 matmuls, LayerNorm
+on bf16 inputs with fp32 affine parameters, losses in fp32.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class WorkingParams:
+    """The tensors `net` computes with during learning, in `net.parameters()` order."""
+
+    def __init__(self, net: nn.Module, dtype: torch.dtype):
+        self.masters = list(net.parameters())
+        linear = {id(p) for m in net.modules() if isinstance(m, nn.Linear) for p in m.parameters()}
+        self.params = [
+            p.detach().to(dtype).requires_grad_(p.requires_grad)
+            if id(p) in linear and p.dtype != dtype
+            else p
+            for p in self.masters
+        ]
+        self._copies = [(w, m) for w, m in zip(self.params, self.masters, strict=True) if w is not m]
+        self._versions = self._master_versions()
+        self._grads: list[torch.Tensor] | None = None
+
+    def _master_versions(self) -> list[int]:
+        return [m._version for _, m in self._copies]
+
+    def get(self) -> list[torch.Tensor]:
+        """The working tensors, re-cast first if a master was changed in place since.
+
+        In-place edits (a checkpoint load, a polyak step) bump a tensor's version
+        counter; the fused Adam kernel does not, which is why `step` refreshes itself.
+        """
+        if self._copies and self._master_versions() != self._versions:
+            self.refresh()
+        return self.params
+
+    @torch.no_grad()
+    def refresh(self) -> None:
+        if self._copies:
+            torch._foreach_copy_([w for w, _ in self._copies], [m for _, m in self._copies])
+            self._versions = self._master_versions()
+
+    def step(self, loss: torch.Tensor, opt: torch.optim.Optimizer) -> None:
+        """Gradients of `loss` into the masters' `.grad`, one `opt` step, fresh copies.
+
+        `autograd.grad` computes only the paths that reach these parameters, so a loss
+        that flows through another net (the actor's, through the critic) costs no
+        weight gradients there, and no `.grad` needs zeroing: it is overwritten.
+        """
+        grads = torch.autograd.grad(loss, self.params)
+        if self._grads is None:
+            self._grads = [torch.empty_like(m) for m in self.masters]
+            for m, g in zip(self.masters, self._grads, strict=True):
+                m.grad = g
+        torch._foreach_copy_(self._grads, list(grads))
+        opt.step()
+        self.refresh()

@@ -1,0 +1,92 @@
+"""The learner's bf16 working copies give exactly autocast's update, and follow their masters."""
+
+import contextlib
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+from agent.config import cpu
+from agent.ddpg import DDPG, build_nets
+from agent.normalizer import Normalizer
+from agent.relabel import Batch
+
+
+def autocast_update(agent: DDPG, batch: Batch) -> float:
+    """DDPG's update written the usual way, with torch.autocast on the modules."""
+    cfg = agent.cfg
+
+    def cast() -> contextlib.AbstractContextManager:
+        if cfg.amp == "bf16":
+            return torch.autocast("cpu", dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    obs, goal, act, reward, next_obs = agent.to_tensors(batch)
+    x, x_next = agent.inputs(obs, goal), agent.inputs(next_obs, goal)
+    with torch.no_grad(), cast():
+        next_q = agent.critic_target(x_next, agent.actor_target(x_next)).float()
+        target = (reward.squeeze(1) + cfg.gamma * next_q).clamp(agent.q_min, 0.0)
+    with cast():
+        critic_loss = (agent.critic(x, act).float() - target).pow(2).mean()
+    agent.critic_opt.zero_grad()
+    critic_loss.backward()
+    agent.critic_opt.step()
+    agent.critic.requires_grad_(False)
+    with cast():
+        pi = agent.actor(x)
+        actor_loss = -agent.critic(x, pi).float().mean() + cfg.action_l2 * pi.float().pow(2).mean()
+    agent.actor_opt.zero_grad()
+    actor_loss.backward()
+    agent.actor_opt.step()
+    agent.critic.requires_grad_(True)
+    agent.updates += 1
+    if agent.updates % cfg.target_every == 0:
+        agent.polyak_update()
+    return float(critic_loss)
+
+
+def agent_and_batches(amp: str) -> tuple[DDPG, list[Batch]]:
+    cfg = cpu("push", hidden=32, batch_size=64, target_every=2, amp=amp)
+    rng = np.random.default_rng(0)
+    obs_dim, goal_dim, act_dim = 25, 6, 4
+    torch.manual_seed(0)
+    norms = Normalizer(obs_dim), Normalizer(goal_dim)
+    norms[0].update(rng.normal(size=(100, obs_dim)))
+    norms[1].update(rng.normal(size=(100, goal_dim)))
+    agent = DDPG(*build_nets(cfg, obs_dim, goal_dim, act_dim), *norms, cfg)
+    batches = [
+        Batch(
+            rng.normal(size=(64, obs_dim)),
+            rng.normal(size=(64, goal_dim)),
+            rng.uniform(-1, 1, size=(64, act_dim)),
+            -rng.integers(0, 2, size=64).astype(np.float64),
+            rng.normal(size=(64, obs_dim)),
+        )
+        for _ in range(5)
+    ]
+    return agent, batches
+
+
+@pytest.mark.parametrize("amp", ["bf16", "none"])
+def test_working_copies_reproduce_the_autocast_update_bit_for_bit(amp):
+    ours, batches = agent_and_batches(amp)
+    reference = copy.deepcopy(ours)
+    for b in batches:  # five updates, two of them with a polyak step
+        assert float(ours.update(b)["critic_loss"]) == autocast_update(reference, b)
+    for name, net in ours.modules().items():
+        for p, q in zip(net.parameters(), reference.modules()[name].parameters(), strict=True):
+            torch.testing.assert_close(p, q, rtol=0, atol=0)
+
+
+def test_working_copies_follow_an_in_place_load():
+    agent, batches = agent_and_batches("bf16")
+    agent.update(batches[0])
+    other = copy.deepcopy(agent.actor)
+    with torch.no_grad():
+        for p in other.parameters():
+            p.add_(1.0)
+    agent.actor.load_state_dict(other.state_dict())
+    first_weight = agent.working["actor"].get()[0]
+    assert first_weight.dtype == torch.bfloat16
+    torch.testing.assert_close(first_weight, other.net[0].weight.detach().bfloat16(), rtol=0, atol=0)
