@@ -1,13 +1,15 @@
 """Learner speed at the paper's size: this project's DDPG update against a plain fp32 one.
 
-    .venv/bin/python bench/learner.py --seconds 20     # ~2 minutes; writes docs/RESULTS.md
+    .venv/bin/python bench/learner.py --seconds 30 --rounds 10    # ~3 minutes; writes docs/RESULTS.md
 
 Both learners sample the same relabelled batches (`agent.relabel.sample_batch`) from
 one buffer of real FetchPush episodes and run the same maths (3x512 LayerNorm MLPs,
 batch 1000, clipped targets, action L2, polyak every 40). The plain reference is
 the update as it is usually written: tensors built per field, for-loop Adam, the
 critic's gradients computed in the actor pass and thrown away, `.item()` for logging
-every step, polyak through a Python loop over parameters. The rows are measured
+every step, polyak through a Python loop over parameters. The "autocast" row is this
+project's bf16 update with torch.autocast in place of its bf16 working copies
+(`agent.precision`), to show what those buy. The rows are measured
 interleaved in one process (round robin, best-of rounds), so machine noise hits them
 alike and the ratios mean something on a shared machine.
 """
@@ -15,6 +17,7 @@ alike and the ratios mean something on a shared machine.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import platform
 import sys
@@ -82,6 +85,43 @@ class PlainDDPG:
         return {"critic_loss": critic_loss.item(), "actor_loss": actor_loss.item()}
 
 
+def autocast_update(agent: DDPG, batch: Batch) -> float:
+    """`agent`'s update as it was written before `agent.precision`: torch.autocast on the modules.
+
+    The bench's "autocast" row, and the oracle that tests/test_precision.py holds the
+    working-copy update to, bit for bit.
+    """
+    cfg = agent.cfg
+
+    def cast() -> contextlib.AbstractContextManager:
+        if cfg.amp == "bf16":
+            return torch.autocast("cpu", dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    obs, goal, act, reward, next_obs = agent.to_tensors(batch)
+    x, x_next = agent.inputs(obs, goal), agent.inputs(next_obs, goal)
+    with torch.no_grad(), cast():
+        next_q = agent.critic_target(x_next, agent.actor_target(x_next)).float()
+        target = (reward.squeeze(1) + cfg.gamma * next_q).clamp(agent.q_min, 0.0)
+    with cast():
+        critic_loss = (agent.critic(x, act).float() - target).pow(2).mean()
+    agent.critic_opt.zero_grad()
+    critic_loss.backward()
+    agent.critic_opt.step()
+    agent.critic.requires_grad_(False)
+    with cast():
+        pi = agent.actor(x)
+        actor_loss = -agent.critic(x, pi).float().mean() + cfg.action_l2 * pi.float().pow(2).mean()
+    agent.actor_opt.zero_grad()
+    actor_loss.backward()
+    agent.actor_opt.step()
+    agent.critic.requires_grad_(True)
+    agent.updates += 1
+    if agent.updates % cfg.target_every == 0:
+        agent.polyak_update()
+    return float(critic_loss)
+
+
 def filled_trainer(cfg: TrainConfig, d: Path, episodes: int) -> Trainer:
     """A trainer whose buffer and normalizers hold `episodes` random-action episodes."""
     t = Trainer(cfg, d)
@@ -129,6 +169,11 @@ def main() -> None:
                 cfg,
             )
             learners[f"protoge {'fp32' if amp == 'none' else amp}"] = lambda a=agent: a.update(batch())
+            if amp == "bf16":
+                old = copy.deepcopy(agent)
+                learners["protoge bf16, autocast instead of working copies"] = lambda a=old: autocast_update(
+                    a, batch()
+                )
         for step in learners.values():  # warm up kernels and allocator
             for _ in range(3):
                 step()
@@ -139,7 +184,7 @@ def main() -> None:
             print(f"round {r + 1}:", {k: round(v, 1) for k, v in best.items()}, flush=True)
     ref = best["plain fp32 (reference)"]
     lines = [
-        f"Command: `.venv/bin/python bench/learner.py --seconds {args.seconds:g}` "
+        f"Command: `.venv/bin/python bench/learner.py --seconds {args.seconds:g} --rounds {args.rounds}` "
         f"({time.strftime('%Y-%m-%d')}, {platform.processor() or platform.machine()}, "
         f"{args.threads} torch threads, torch {torch.__version__}). FetchPush OBJGRIP-fa, paper size "
         f"(3x512, batch {base.batch_size}), best of {args.rounds} interleaved rounds.",

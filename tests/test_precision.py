@@ -1,6 +1,5 @@
 """The learner's bf16 working copies give exactly autocast's update, and follow their masters."""
 
-import contextlib
 import copy
 
 import numpy as np
@@ -11,39 +10,7 @@ from agent.config import cpu
 from agent.ddpg import DDPG, build_nets
 from agent.normalizer import Normalizer
 from agent.relabel import Batch
-
-
-def autocast_update(agent: DDPG, batch: Batch) -> float:
-    """DDPG's update written the usual way, with torch.autocast on the modules."""
-    cfg = agent.cfg
-
-    def cast() -> contextlib.AbstractContextManager:
-        if cfg.amp == "bf16":
-            return torch.autocast("cpu", dtype=torch.bfloat16)
-        return contextlib.nullcontext()
-
-    obs, goal, act, reward, next_obs = agent.to_tensors(batch)
-    x, x_next = agent.inputs(obs, goal), agent.inputs(next_obs, goal)
-    with torch.no_grad(), cast():
-        next_q = agent.critic_target(x_next, agent.actor_target(x_next)).float()
-        target = (reward.squeeze(1) + cfg.gamma * next_q).clamp(agent.q_min, 0.0)
-    with cast():
-        critic_loss = (agent.critic(x, act).float() - target).pow(2).mean()
-    agent.critic_opt.zero_grad()
-    critic_loss.backward()
-    agent.critic_opt.step()
-    agent.critic.requires_grad_(False)
-    with cast():
-        pi = agent.actor(x)
-        actor_loss = -agent.critic(x, pi).float().mean() + cfg.action_l2 * pi.float().pow(2).mean()
-    agent.actor_opt.zero_grad()
-    actor_loss.backward()
-    agent.actor_opt.step()
-    agent.critic.requires_grad_(True)
-    agent.updates += 1
-    if agent.updates % cfg.target_every == 0:
-        agent.polyak_update()
-    return float(critic_loss)
+from bench.learner import autocast_update
 
 
 def agent_and_batches(amp: str) -> tuple[DDPG, list[Batch]]:
