@@ -27,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from agent.envs import EPISODE_STEPS, make_env  # noqa: E402
 from agent.fastfetch import FastFetch  # noqa: E402
 from bench.results import write_block  # noqa: E402
+from bench.timing import best_of_rounds  # noqa: E402
 
 
 def stepper(kind: str, env_name: str) -> Callable[[int], None]:
@@ -69,14 +70,6 @@ def stepper(kind: str, env_name: str) -> Callable[[int], None]:
     return run
 
 
-def rate(run: Callable[[int], None], seconds: float) -> float:
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        run(100)
-        n += 100
-    return n / (time.perf_counter() - t0)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=20.0, help="measured seconds per stepper")
@@ -86,11 +79,8 @@ def main() -> None:
     args = ap.parse_args()
     kinds = ("physics", "gymnasium", "fastfetch")
     runs = {k: stepper(k, args.env) for k in kinds}
-    best = dict.fromkeys(kinds, 0.0)
-    for r in range(args.rounds):
-        for k in kinds:
-            best[k] = max(best[k], rate(runs[k], args.seconds / args.rounds))
-        print(f"round {r + 1}:", {k: round(v) for k, v in best.items()}, flush=True)
+    steps = {k: (lambda run=runs[k]: run(100)) for k in kinds}
+    best = best_of_rounds(steps, args.seconds, args.rounds, per_call=100)
     bound = best["physics"]
     lines = [
         f"Command: `.venv/bin/python bench/collector.py --seconds {args.seconds:g}` "

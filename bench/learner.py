@@ -36,6 +36,7 @@ from agent.ddpg import DDPG  # noqa: E402
 from agent.relabel import Batch, sample_batch  # noqa: E402
 from agent.train import Trainer  # noqa: E402
 from bench.results import write_block  # noqa: E402
+from bench.timing import best_of_rounds  # noqa: E402
 
 
 class PlainDDPG:
@@ -130,15 +131,6 @@ def filled_trainer(cfg: TrainConfig, d: Path, episodes: int) -> Trainer:
     return t
 
 
-def rate(step: Callable[[], object], seconds: float) -> float:
-    """Steps/s of `step` over about `seconds` (at least 5 steps)."""
-    k, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds or k < 5:
-        step()
-        k += 1
-    return k / (time.perf_counter() - t0)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=20.0, help="measured seconds per learner")
@@ -177,11 +169,7 @@ def main() -> None:
         for step in learners.values():  # warm up kernels and allocator
             for _ in range(3):
                 step()
-        best = {name: 0.0 for name in learners}
-        for r in range(args.rounds):
-            for name, step in learners.items():
-                best[name] = max(best[name], rate(step, args.seconds / args.rounds))
-            print(f"round {r + 1}:", {k: round(v, 1) for k, v in best.items()}, flush=True)
+        best = best_of_rounds(learners, args.seconds, args.rounds)
     ref = best["plain fp32 (reference)"]
     lines = [
         f"Command: `.venv/bin/python bench/learner.py --seconds {args.seconds:g} --rounds {args.rounds}` "
