@@ -81,7 +81,8 @@ class TrainConfig:
     """Training episodes between evaluations (and checkpoints)."""
     eval_episodes: int = 24
     amp: str = "none"
-    """Autocast precision for the networks: none or bf16."""
+    """Network precision: none (fp32) or bf16 (learner: bf16 copies of fp32 masters, agent/precision.py;
+    acting: autocast)."""
     overlap: bool = False
     """Collect the next episodes in a second thread while the learner trains (same ratio)."""
     threads: int = 0
