@@ -2,12 +2,14 @@
 
     .venv/bin/python bench/end_to_end.py --preset cpu --seeds 0 1     # ~25 minutes here
     .venv/bin/python bench/end_to_end.py --preset cpu --seeds 0 --overlap --threads 1
+    .venv/bin/python bench/end_to_end.py --preset paper --seeds 0 --minutes 45
     .venv/bin/python bench/end_to_end.py --summarize-only             # table + plot from runs/e2e
 
 Each seed trains alone (run it on an otherwise idle machine) into
 `runs/e2e/<preset>-s<seed>` and stops at the first evaluation (24 episodes) at or
-above the target. Minutes are the run's own `wall_s` at that evaluation: collection,
-learning and evaluation, not process start-up. A Stable-Baselines3 baseline from
+above the target, or at the first evaluation past `--minutes` of its own wall time.
+Minutes are the run's own `wall_s` at that evaluation: collection, learning and
+evaluation, not process start-up. A Stable-Baselines3 baseline from
 `bench/sb3_baseline.py` (its own venv) is added to the table and plot when its
 `runs/e2e/sb3-s*/metrics.jsonl` exist.
 """
@@ -36,7 +38,7 @@ class Reached(Exception):
     """The target success was reached: stop the run (its checkpoint is already saved)."""
 
 
-def train(preset_name: str, seed: int, episodes: int, target: float, overrides: dict) -> None:
+def train(preset_name: str, seed: int, episodes: int, target: float, minutes: float, overrides: dict) -> None:
     cfg = preset(
         preset_name, "push", goal="objgrip", relabel="futureactual", seed=seed, episodes=episodes, **overrides
     )
@@ -47,7 +49,7 @@ def train(preset_name: str, seed: int, episodes: int, target: float, overrides: 
         return
 
     def stop(_t: Trainer, last: dict) -> None:
-        if last.get("test_success", 0.0) >= target:
+        if last.get("test_success", 0.0) >= target or last.get("wall_s", 0.0) >= minutes * 60:
             raise Reached
 
     try:
@@ -107,7 +109,8 @@ def summarize(target: float) -> None:
     fig.savefig(PNG, dpi=110)
     lines = [
         "Commands: `.venv/bin/python bench/end_to_end.py --preset cpu --seeds 0 1` (and "
-        "`--seeds 0 --overlap --threads 1` for the overlap row), then "
+        "`--seeds 0 --overlap --threads 1` for the overlap row, `--preset paper --seeds 0 --minutes 45` "
+        "for the paper row), then "
         "`/tmp/sb3venv/bin/python bench/sb3_baseline.py --seed 0 --minutes 20` (see its docstring for the "
         f"venv), then `.venv/bin/python bench/end_to_end.py --summarize-only` ({time.strftime('%Y-%m-%d')}, "
         f"{platform.processor() or platform.machine()}; which runs had the machine alone is said below).",
@@ -127,6 +130,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--episodes", type=int, default=2000, help="budget per seed if the target is not reached")
     ap.add_argument("--target", type=float, default=0.9)
+    ap.add_argument("--minutes", type=float, default=float("inf"), help="wall-clock budget per seed")
     ap.add_argument("--overlap", action="store_true", help="collector thread beside the learner")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: the preset's)")
     ap.add_argument("--summarize-only", action="store_true")
@@ -138,7 +142,7 @@ def main() -> None:
         overrides["threads"] = args.threads
     if not args.summarize_only:
         for seed in args.seeds:
-            train(args.preset, seed, args.episodes, args.target, overrides)
+            train(args.preset, seed, args.episodes, args.target, args.minutes, overrides)
     summarize(args.target)
 
 
