@@ -120,7 +120,7 @@ def autocast_update(agent: DDPG, batch: Batch) -> float:
     agent.updates += 1
     if agent.updates % cfg.target_every == 0:
         agent.polyak_update()
-    return float(critic_loss)
+    return float(critic_loss.detach())
 
 
 def filled_trainer(cfg: TrainConfig, d: Path, episodes: int) -> Trainer:
