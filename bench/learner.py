@@ -17,7 +17,6 @@ alike and the ratios mean something on a shared machine.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import copy
 import platform
 import sys
@@ -92,13 +91,7 @@ def autocast_update(agent: DDPG, batch: Batch) -> float:
     The bench's "autocast" row, and the oracle that tests/test_precision.py holds the
     working-copy update to, bit for bit.
     """
-    cfg = agent.cfg
-
-    def cast() -> contextlib.AbstractContextManager:
-        if cfg.amp == "bf16":
-            return torch.autocast("cpu", dtype=torch.bfloat16)
-        return contextlib.nullcontext()
-
+    cfg, cast = agent.cfg, agent.autocast
     obs, goal, act, reward, next_obs = agent.to_tensors(batch)
     x, x_next = agent.inputs(obs, goal), agent.inputs(next_obs, goal)
     with torch.no_grad(), cast():
