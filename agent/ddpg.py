@@ -50,15 +50,7 @@ class DDPG:
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic, fused=fused)
         self.q_min = -1.0 / (1.0 - cfg.gamma)
         self.compute_dtype = torch.bfloat16 if cfg.amp == "bf16" else torch.float32
-        self.working = {
-            name: WorkingParams(net, self.compute_dtype)
-            for name, net in (
-                ("actor", self.actor),
-                ("critic", self.critic),
-                ("actor_target", self.actor_target),
-                ("critic_target", self.critic_target),
-            )
-        }
+        self.working = {name: WorkingParams(net, self.compute_dtype) for name, net in self.modules().items()}
         self.updates = 0
         self._norm_cache: tuple[int, torch.Tensor, torch.Tensor] | None = None
 
