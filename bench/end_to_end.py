@@ -3,6 +3,7 @@
     .venv/bin/python bench/end_to_end.py --preset cpu --seeds 0 1     # ~25 minutes here
     .venv/bin/python bench/end_to_end.py --preset cpu --seeds 0 --overlap --threads 1
     .venv/bin/python bench/end_to_end.py --preset paper --seeds 0 --minutes 45
+    .venv/bin/python bench/end_to_end.py --set batch_size=2048 --set transitions_per_update=4 --no-write
     .venv/bin/python bench/end_to_end.py --summarize-only             # table + plot from runs/e2e
 
 Each seed trains alone (run it on an otherwise idle machine) into
@@ -11,12 +12,15 @@ above the target, or at the first evaluation past `--minutes` of its own wall ti
 Minutes are the run's own `wall_s` at that evaluation: collection, learning and
 evaluation, not process start-up. A Stable-Baselines3 baseline from
 `bench/sb3_baseline.py` (its own venv) is added to the table and plot when its
-`runs/e2e/sb3-s*/metrics.jsonl` exist.
+`runs/e2e/sb3-s*/metrics.jsonl` exist. `--set` tries another configuration (its runs
+are named after the overrides); `--no-write` prints the table of every run under
+`runs/e2e` instead of rewriting docs/RESULTS.md's block and plot.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import sys
@@ -25,7 +29,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from agent.config import preset  # noqa: E402
+from agent.config import TrainConfig, preset  # noqa: E402
 from agent.train import Trainer  # noqa: E402
 from bench.results import write_block  # noqa: E402
 
@@ -70,7 +74,7 @@ def first_reach(lines: list[dict], target: float) -> dict | None:
     return next((m for m in lines if m["test_success"] >= target), None)
 
 
-def summarize(target: float) -> None:
+def summarize(target: float, write: bool = True) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -106,6 +110,11 @@ def summarize(target: float) -> None:
     ax_ep.legend(fontsize=8)
     fig.suptitle("FetchPush: success against wall-clock time and episodes")
     fig.tight_layout()
+    if not write:
+        print(
+            "\n".join([f"| run | minutes to {target} | episodes | env steps |", "|---|---|---|---|", *rows])
+        )
+        return
     fig.savefig(PNG, dpi=110)
     lines = [
         "Commands: `.venv/bin/python bench/end_to_end.py --preset cpu --seeds 0 1` (and "
@@ -124,6 +133,21 @@ def summarize(target: float) -> None:
     write_block("end-to-end", "End to end: minutes to 0.9 on FetchPush", lines)
 
 
+def parse_set(item: str) -> tuple[str, object]:
+    """`FIELD=VALUE` with VALUE typed like the preset's field (so names and types are checked)."""
+    name, sep, value = item.partition("=")
+    fields = {f.name: f.type for f in dataclasses.fields(TrainConfig)}
+    if not sep or name not in fields:
+        raise SystemExit(f"--set {item!r}: expected FIELD=VALUE with FIELD one of {sorted(fields)}")
+    kind = {"int": int, "float": float, "bool": lambda v: v.lower() in ("1", "true", "yes")}.get(
+        fields[name], str
+    )
+    try:
+        return name, kind(value)
+    except ValueError:
+        raise SystemExit(f"--set {item!r}: {value!r} is not a valid {fields[name]}") from None
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--preset", default="cpu")
@@ -133,9 +157,17 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=float("inf"), help="wall-clock budget per seed")
     ap.add_argument("--overlap", action="store_true", help="collector thread beside the learner")
     ap.add_argument("--threads", type=int, default=None, help="torch threads (default: the preset's)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a TrainConfig field of the preset (repeatable), e.g. --set batch_size=2048",
+    )
     ap.add_argument("--summarize-only", action="store_true")
+    ap.add_argument("--no-write", action="store_true", help="print the table; leave RESULTS.md and the PNG")
     args = ap.parse_args()
-    overrides: dict = {}
+    overrides: dict = dict(parse_set(item) for item in args.set)
     if args.overlap:
         overrides["overlap"] = True
     if args.threads is not None:
@@ -143,7 +175,7 @@ def main() -> None:
     if not args.summarize_only:
         for seed in args.seeds:
             train(args.preset, seed, args.episodes, args.target, args.minutes, overrides)
-    summarize(args.target)
+    summarize(args.target, write=not args.no_write)
 
 
 if __name__ == "__main__":
