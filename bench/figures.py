@@ -2,6 +2,7 @@
 
     .venv/bin/protoge sweep experiments/fig3-push-reduced.json --workers 2
     .venv/bin/protoge sweep experiments/fig3-pickandplace-reduced.json --workers 2
+    .venv/bin/protoge sweep experiments/fig3-slide-reduced.json --workers 2
     .venv/bin/protoge sweep experiments/fig4-pushandreach-reduced.json --workers 2
     .venv/bin/python bench/figures.py
 
@@ -33,6 +34,13 @@ FIGURES = [
         "docs/fig3-pickandplace.png",
         "Figure 3 (reduced): FetchPickAndPlace, cpu preset",
         "experiments/fig3-pickandplace-reduced.json",
+    ),
+    (
+        "fig3-slide",
+        "runs/fig3-slide",
+        "docs/fig3-slide-reduced.png",
+        "Figure 3 (reduced): FetchSlide, cpu preset",
+        "experiments/fig3-slide-reduced.json",
     ),
     (
         "fig4",

@@ -1,6 +1,7 @@
 """Sweeps: spec expansion, resume-or-skip, and the same tiny grid on local and Ray."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -111,3 +112,23 @@ def test_paper_labels_map_one_to_one():
         assert paper_label(env, space, relabel) == label
     with pytest.raises(ValueError, match="-fa"):
         parse_label("push", "OBJGRIP")
+
+
+SPECS = sorted((Path(__file__).parent.parent / "experiments").glob("*.json"))
+
+
+@pytest.mark.parametrize("spec", SPECS, ids=lambda p: p.name)
+def test_every_shipped_experiment_spec_expands_to_valid_runs(spec):
+    # The figure commands in docs/RESULTS.md name these specs; a typo in one would only
+    # surface hours into a sweep. load_spec builds (and so validates) every run's config.
+    groups = load_spec(spec)
+    runs = [r for g in groups for r in g]
+    assert runs and len({r.run_dir for r in runs}) == len(runs)
+    # A transfer starts from a run of an earlier group, or of another shipped spec.
+    others = {str(r.run_dir) for other in SPECS if other != spec for g in load_spec(other) for r in g}
+    earlier: set[str] = set()
+    for g in groups:
+        for r in g:
+            if r.init and r.init.startswith("runs/"):
+                assert r.init in earlier | others, f"{r.name} starts from {r.init}, which no spec runs first"
+        earlier |= {str(r.run_dir) for r in g}
