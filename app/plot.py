@@ -5,11 +5,15 @@ from __future__ import annotations
 import json
 from collections import defaultdict
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from agent.config import preset
 from agent.labels import paper_label
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
 
 
 def run_label(config: dict) -> str:
@@ -59,6 +63,27 @@ def episodes_to(curve: tuple[np.ndarray, np.ndarray], level: float) -> int | Non
     return int(x[hit[0]]) if hit.size else None
 
 
+def draw(ax: Axes, groups: dict[str, list[tuple[np.ndarray, np.ndarray]]]) -> dict[str, dict]:
+    """One mean line per label and, over several seeds, a min/max band in the line's colour."""
+    summary = {}
+    for label, curves in sorted(groups.items()):
+        n = min(len(x) for x, _ in curves)
+        x = curves[0][0][:n]
+        ys = np.stack([y[:n] for _, y in curves])
+        (line,) = ax.plot(
+            x, ys.mean(0), label=f"{label} ({len(curves)} seed{'s' if len(curves) > 1 else ''})"
+        )
+        if len(curves) > 1:
+            ax.fill_between(x, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
+        summary[label] = {
+            "seeds": len(curves),
+            "episodes_to_0.5": [episodes_to(c, 0.5) for c in curves],
+            "episodes_to_0.9": [episodes_to(c, 0.9) for c in curves],
+            "final": [float(c[1][-1]) for c in curves],
+        }
+    return summary
+
+
 def plot(run_dirs: list[Path], out: Path, title: str | None = None) -> dict[str, dict]:
     """Mean and min/max band over seeds per label; returns a summary per label."""
     import matplotlib
@@ -70,20 +95,7 @@ def plot(run_dirs: list[Path], out: Path, title: str | None = None) -> dict[str,
     if not groups:
         raise ValueError("no metrics to plot in the given run directories")
     fig, ax = plt.subplots(figsize=(7, 4.2))
-    summary = {}
-    for label, curves in sorted(groups.items()):
-        n = min(len(x) for x, _ in curves)
-        x = curves[0][0][:n]
-        ys = np.stack([y[:n] for _, y in curves])
-        ax.plot(x, ys.mean(0), label=f"{label} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")
-        if len(curves) > 1:
-            ax.fill_between(x, ys.min(0), ys.max(0), alpha=0.2)
-        summary[label] = {
-            "seeds": len(curves),
-            "episodes_to_0.5": [episodes_to(c, 0.5) for c in curves],
-            "episodes_to_0.9": [episodes_to(c, 0.9) for c in curves],
-            "final": [float(c[1][-1]) for c in curves],
-        }
+    summary = draw(ax, groups)
     ax.set_xlabel("training episodes")
     ax.set_ylabel("coarse test success")
     ax.set_ylim(-0.02, 1.02)

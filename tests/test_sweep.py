@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from agent.labels import paper_label, parse_label
@@ -132,3 +133,23 @@ def test_every_shipped_experiment_spec_expands_to_valid_runs(spec):
             if r.init and r.init.startswith("runs/"):
                 assert r.init in earlier | others, f"{r.name} starts from {r.init}, which no spec runs first"
         earlier |= {str(r.run_dir) for r in g}
+
+
+def test_each_seed_band_has_its_own_line_colour():
+    # A one-seed configuration draws no band; the bands after it must not shift colours.
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import to_rgb
+
+    from app.plot import draw
+
+    x = np.array([100, 200])
+    groups = {"A": [(x, np.array([0.0, 0.5]))], "B": [(x, np.array([0.1, 0.2])), (x, np.array([0.3, 0.4]))]}
+    fig, ax = plt.subplots()
+    summary = draw(ax, groups)
+    (band,) = ax.collections
+    assert tuple(band.get_facecolor()[0][:3]) == pytest.approx(to_rgb(ax.lines[1].get_color()))
+    assert summary["B"]["seeds"] == 2 and summary["A"]["episodes_to_0.5"] == [200]
+    plt.close(fig)
