@@ -6,11 +6,13 @@ import argparse
 import dataclasses
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from agent.config import PRESETS, RELABEL_STRATEGIES, TrainConfig, preset
 
-_OVERRIDABLE = [
+OVERRIDABLE = [
     f
     for f in dataclasses.fields(TrainConfig)
     if f.name not in ("env", "goal", "relabel", "seed", "preset", "episodes", "extra")
@@ -24,6 +26,12 @@ def _bool(text: str) -> bool:
     if text.lower() in ("0", "false", "no", "off"):
         return False
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+def field_type(f: dataclasses.Field) -> Callable[[str], Any]:
+    """How a command-line string becomes a value of the TrainConfig field `f`."""
+    kind = type(f.default) if f.default is not dataclasses.MISSING else str
+    return _bool if kind is bool else kind
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
@@ -42,17 +50,15 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--init", type=Path, default=None, help="start from this trained checkpoint (transfer)")
     p.add_argument("--resume", type=Path, default=None, help="continue the stopped run in this directory")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (for background jobs)")
-    for f in _OVERRIDABLE:
+    for f in OVERRIDABLE:
         flag = "--" + f.name.replace("_", "-")
-        kind = type(f.default) if f.default is not dataclasses.MISSING else str
-        kind = _bool if kind is bool else kind
-        p.add_argument(flag, type=kind, default=None, help=f"override the preset's {f.name}")
+        p.add_argument(flag, type=field_type(f), default=None, help=f"override the preset's {f.name}")
 
 
 def _train(args: argparse.Namespace) -> int:
     from agent.train import Trainer, resume_config
 
-    overrides = {f.name: getattr(args, f.name) for f in _OVERRIDABLE if getattr(args, f.name) is not None}
+    overrides = {f.name: getattr(args, f.name) for f in OVERRIDABLE if getattr(args, f.name) is not None}
     if args.resume is not None:
         cfg = resume_config(args.resume)
         changes = dict(overrides)

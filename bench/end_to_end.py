@@ -20,7 +20,6 @@ are named after the overrides); `--no-write` prints the table of every run under
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import platform
 import sys
@@ -29,8 +28,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from agent.config import TrainConfig, preset  # noqa: E402
+from agent.config import preset  # noqa: E402
 from agent.train import Trainer  # noqa: E402
+from app.cli import OVERRIDABLE, field_type  # noqa: E402
 from bench.results import write_block  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -134,18 +134,15 @@ def summarize(target: float, write: bool = True) -> None:
 
 
 def parse_set(item: str) -> tuple[str, object]:
-    """`FIELD=VALUE` with VALUE typed like the preset's field (so names and types are checked)."""
+    """`FIELD=VALUE`, typed and checked as `protoge train --FIELD VALUE` would be."""
     name, sep, value = item.partition("=")
-    fields = {f.name: f.type for f in dataclasses.fields(TrainConfig)}
+    fields = {f.name: f for f in OVERRIDABLE}
     if not sep or name not in fields:
         raise SystemExit(f"--set {item!r}: expected FIELD=VALUE with FIELD one of {sorted(fields)}")
-    kind = {"int": int, "float": float, "bool": lambda v: v.lower() in ("1", "true", "yes")}.get(
-        fields[name], str
-    )
     try:
-        return name, kind(value)
-    except ValueError:
-        raise SystemExit(f"--set {item!r}: {value!r} is not a valid {fields[name]}") from None
+        return name, field_type(fields[name])(value)
+    except (ValueError, argparse.ArgumentTypeError):
+        raise SystemExit(f"--set {item!r}: {value!r} is not a valid {fields[name].type}") from None
 
 
 def main() -> None:
