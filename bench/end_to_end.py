@@ -110,10 +110,10 @@ def summarize(target: float, write: bool = True) -> None:
     ax_ep.legend(fontsize=8)
     fig.suptitle("FetchPush: success against wall-clock time and episodes")
     fig.tight_layout()
+    table = [f"| run | minutes to {target} | episodes | env steps |", "|---|---|---|---|", *rows]
     if not write:
-        print(
-            "\n".join([f"| run | minutes to {target} | episodes | env steps |", "|---|---|---|---|", *rows])
-        )
+        plt.close(fig)
+        print("\n".join(table))
         return
     fig.savefig(PNG, dpi=110)
     lines = [
@@ -126,9 +126,7 @@ def summarize(target: float, write: bool = True) -> None:
         "",
         "![success against wall-clock](end-to-end-push.png)",
         "",
-        f"| run | minutes to {target} | episodes | env steps |",
-        "|---|---|---|---|",
-        *rows,
+        *table,
     ]
     write_block("end-to-end", "End to end: minutes to 0.9 on FetchPush", lines)
 

@@ -44,12 +44,13 @@ def main() -> int:
     if not common:
         print("no evaluation at the same episode count in both runs")
         return 1
-    differing = [ep for ep in common if a[ep] != b[ep]]
+    identical = 0
     for ep in common:
         fields = sorted(k for k in a[ep].keys() | b[ep].keys() if a[ep].get(k) != b[ep].get(k))
+        identical += not fields
         print(f"episodes {ep}: " + ("identical" if not fields else "differ in " + ", ".join(fields)))
-    print(f"{len(common) - len(differing)} of {len(common)} common evaluations identical")
-    return 1 if differing else 0
+    print(f"{identical} of {len(common)} common evaluations identical")
+    return 0 if identical == len(common) else 1
 
 
 if __name__ == "__main__":
