@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 from collections import defaultdict
 from pathlib import Path
@@ -9,11 +10,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from agent.checkpoint import atomic_write_bytes
 from agent.config import preset
 from agent.labels import paper_label
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 
 def run_label(config: dict) -> str:
@@ -84,6 +87,16 @@ def draw(ax: Axes, groups: dict[str, list[tuple[np.ndarray, np.ndarray]]]) -> di
     return summary
 
 
+def save_png(fig: Figure, out: Path, dpi: int) -> None:
+    """Render in memory, then write atomically: a crash never leaves half a figure."""
+    import matplotlib.pyplot as plt
+
+    png = io.BytesIO()
+    fig.savefig(png, format="png", dpi=dpi)
+    plt.close(fig)
+    atomic_write_bytes(out, png.getvalue())
+
+
 def plot(run_dirs: list[Path], out: Path, title: str | None = None) -> dict[str, dict]:
     """Mean and min/max band over seeds per label; returns a summary per label."""
     import matplotlib
@@ -104,8 +117,5 @@ def plot(run_dirs: list[Path], out: Path, title: str | None = None) -> dict[str,
     if title:
         ax.set_title(title)
     fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
+    save_png(fig, Path(out), dpi=120)
     return summary

@@ -31,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from agent.config import preset  # noqa: E402
 from agent.train import Trainer  # noqa: E402
 from app.cli import OVERRIDABLE, field_type  # noqa: E402
+from app.plot import save_png  # noqa: E402
 from bench.results import write_block  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -115,7 +116,7 @@ def summarize(target: float, write: bool = True) -> None:
         plt.close(fig)
         print("\n".join(table))
         return
-    fig.savefig(PNG, dpi=110)
+    save_png(fig, PNG, dpi=110)
     lines = [
         "Commands: `.venv/bin/python bench/end_to_end.py --preset cpu --seeds 0 1` (and "
         "`--seeds 0 --overlap --threads 1` for the overlap row, `--preset paper --seeds 0 --minutes 45` "

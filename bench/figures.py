@@ -18,8 +18,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from app.plot import expand_runs, plot  # noqa: E402
+from bench.results import write_block  # noqa: E402
 
-RESULTS = ROOT / "docs" / "RESULTS.md"
 FIGURES = [
     (
         "fig3",
@@ -56,13 +56,12 @@ def fmt(values: list) -> str:
     return ", ".join("-" if v is None else str(v) for v in values)
 
 
-def block(key: str, runs: str, png: str, title: str, spec: str) -> str | None:
+def block(runs: str, png: str, title: str, spec: str) -> list[str] | None:
     dirs = expand_runs([ROOT / runs])
     if not dirs:
         return None
     summary = plot(dirs, ROOT / png, title)
     lines = [
-        f"<!-- figures:{key}:begin -->",
         f"![{title}]({Path(png).name})",
         "",
         f"Runs: `protoge sweep {spec} --workers 2`; plot and table: `python bench/figures.py`.",
@@ -76,24 +75,17 @@ def block(key: str, runs: str, png: str, title: str, spec: str) -> str | None:
         final = ", ".join(f"{v:.2f}" for v in s["final"])
         to5, to9 = fmt(s["episodes_to_0.5"]), fmt(s["episodes_to_0.9"])
         lines.append(f"| {label} | {s['seeds']} | {to5} | {to9} | {final} |")
-    lines.append(f"<!-- figures:{key}:end -->")
-    return "\n".join(lines)
+    return lines
 
 
 def main() -> None:
-    text = RESULTS.read_text()
     for key, runs, png, title, spec in FIGURES:
-        b = block(key, runs, png, title, spec)
-        if b is None:
+        lines = block(runs, png, title, spec)
+        if lines is None:
             print(f"{key}: no runs under {runs}")
             continue
-        begin, end = f"<!-- figures:{key}:begin -->", f"<!-- figures:{key}:end -->"
-        if begin in text:
-            text = text[: text.index(begin)] + b + text[text.index(end) + len(end) :]
-        else:
-            text += f"\n## {title}\n\n{b}\n"
+        write_block(key, title, lines, kind="figures")
         print(f"{key}: wrote {png}")
-    RESULTS.write_text(text)
 
 
 if __name__ == "__main__":

@@ -8,9 +8,9 @@ from pathlib import Path
 RESULTS = Path(__file__).resolve().parent.parent / "docs" / "RESULTS.md"
 
 
-def write_block(key: str, title: str, lines: list[str], path: Path = RESULTS) -> None:
-    """Put `lines` between `<!-- bench:KEY:begin/end -->`; a new block goes at the end under `title`."""
-    begin, end = f"<!-- bench:{key}:begin -->", f"<!-- bench:{key}:end -->"
+def write_block(key: str, title: str, lines: list[str], path: Path = RESULTS, kind: str = "bench") -> None:
+    """Put `lines` between `<!-- KIND:KEY:begin/end -->`; a new block goes at the end under `title`."""
+    begin, end = f"<!-- {kind}:{key}:begin -->", f"<!-- {kind}:{key}:end -->"
     block = "\n".join([begin, *lines, end])
     text = path.read_text() if path.exists() else "# Results\n"
     if begin in text:
