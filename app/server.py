@@ -31,6 +31,7 @@ from scenes.markers import GoalMarkers
 log = logging.getLogger("protoge.lab")
 DEFAULT_AGENT = "push-objgrip-futureactual"
 FPS = 25.0  # Fetch steps are 0.04 s, so speed 1x plays 25 steps per second
+HELP = Path(__file__).resolve().parent.parent / "static" / "help.md"  # the GUI's Help folder
 CAMERA = {"position": (2.15, 0.05, 1.05), "look_at": (1.3, 0.75, 0.425)}
 
 
@@ -119,6 +120,8 @@ class Session:
         self.jobs_panel = JobsPanel(
             self.lab, self.client, self.show_message, on_new_agents=lambda: self.enqueue("refresh_agents")
         )
+        with gui.add_folder("Help", expand_by_default=False):
+            self.help_md = gui.add_markdown(self.lab.help_text)
 
         self.env_dd.on_update(lambda _: self.enqueue("load_env", self.env_dd.value, None))
         self.agent_dd.on_update(lambda _: self.enqueue("load_agent", self.agent_dd.value))
@@ -534,6 +537,7 @@ class Lab:
         max_jobs: int = 2,
     ):
         repo = Path(__file__).resolve().parent.parent
+        self.help_text = HELP.read_text(encoding="utf-8")
         self.runs_dir = Path(runs_dir)
         self.agents = Agents(self.runs_dir, checkpoints_dir or repo / "checkpoints")
         self.jobs = JobManager(self.runs_dir, self.agents, max_running=max_jobs)

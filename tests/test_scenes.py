@@ -82,3 +82,22 @@ def test_markers_sit_at_the_goal_and_the_protoge():
         np.testing.assert_allclose(m.goal2.position, g6[3:])
     finally:
         server.stop()
+
+
+def test_the_help_legend_names_the_markers_colours_and_threshold():
+    """static/help.md describes the markers by colour: keep it true to scenes.markers."""
+    from agent.goals import COARSE_THRESHOLD
+    from app.server import HELP
+    from scenes import markers
+
+    text = HELP.read_text(encoding="utf-8")
+    dominant = {"🔴": 0, "🟢": 1, "🔵": 2}  # emoji -> the RGB channel that dominates its marker
+    for emoji, colour in (
+        ("🔴", markers.GOAL_COLOR),
+        ("🟢", markers.GHOST_COLOR),
+        ("🔵", markers.PATH_COLOR),
+    ):
+        assert emoji in text and int(np.argmax(colour)) == dominant[emoji]
+    r, g, b = markers.ACHIEVED_COLOR
+    assert "🟠" in text and r > g > b  # orange
+    assert f"{COARSE_THRESHOLD} m" in text

@@ -31,6 +31,7 @@ def test_session_starts_on_the_default_agent(lab):
         assert s.sim.env_name == "push" and s.policy is not None
         assert "OBJGRIP" in s.space_md.content
         assert len(s.body_handles) == len(lab.scenes.get("push").bodies)
+        assert s.help_md.content == lab.help_text and "Protoge" in lab.help_text
     finally:
         s.close()
 
