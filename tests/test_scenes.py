@@ -91,13 +91,12 @@ def test_the_help_legend_names_the_markers_colours_and_threshold():
     from scenes import markers
 
     text = HELP.read_text(encoding="utf-8")
-    dominant = {"🔴": 0, "🟢": 1, "🔵": 2}  # emoji -> the RGB channel that dominates its marker
-    for emoji, colour in (
-        ("🔴", markers.GOAL_COLOR),
-        ("🟢", markers.GHOST_COLOR),
-        ("🔵", markers.PATH_COLOR),
+    for words, colour, channel in (
+        ("(red ball)", markers.GOAL_COLOR, 0),
+        ("(green)", markers.GHOST_COLOR, 1),
+        ("blue line", markers.PATH_COLOR, 2),
     ):
-        assert emoji in text and int(np.argmax(colour)) == dominant[emoji]
+        assert words in text and int(np.argmax(colour)) == channel
     r, g, b = markers.ACHIEVED_COLOR
-    assert "🟠" in text and r > g > b  # orange
+    assert "(orange dot)" in text and r > g > b
     assert f"{COARSE_THRESHOLD} m" in text
