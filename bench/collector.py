@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from agent.envs import EPISODE_STEPS, make_env  # noqa: E402
 from agent.fastfetch import FastFetch  # noqa: E402
-from bench.results import write_block  # noqa: E402
+from bench.results import publish  # noqa: E402
 from bench.timing import best_of_rounds  # noqa: E402
 
 
@@ -95,9 +95,7 @@ def main() -> None:
         f"| `agent.fastfetch` (bit-identical) | {best['fastfetch']:.0f} | "
         f"{100 * best['fastfetch'] / bound:.0f} % |",
     ]
-    print("\n".join(lines))
-    if not args.no_write:
-        write_block("collector", "Collector speed against the physics bound", lines)
+    publish("collector", "Collector speed against the physics bound", lines, write=not args.no_write)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench.results import write_block  # noqa: E402
+from bench.results import publish  # noqa: E402
 from bench.timing import rate  # noqa: E402
 
 aten = torch.ops.aten
@@ -106,9 +106,7 @@ def main() -> None:
                 dt = str(dtype).removeprefix("torch.")
                 cells = " | ".join(f"{e:.1e}" for e in errs)
                 lines.append(f"| {rows}x{width} | {dt} | {name} | {cells} | {us:.0f} |")
-    print("\n".join(lines))
-    if not args.no_write:
-        write_block("layernorm-grad", "LayerNorm backward on bf16 activations", lines)
+    publish("layernorm-grad", "LayerNorm backward on bf16 activations", lines, write=not args.no_write)
 
 
 if __name__ == "__main__":

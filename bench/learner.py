@@ -34,7 +34,7 @@ from agent.config import TrainConfig, paper  # noqa: E402
 from agent.ddpg import DDPG  # noqa: E402
 from agent.relabel import Batch, sample_batch  # noqa: E402
 from agent.train import Trainer  # noqa: E402
-from bench.results import write_block  # noqa: E402
+from bench.results import publish  # noqa: E402
 from bench.timing import best_of_rounds  # noqa: E402
 
 
@@ -175,9 +175,7 @@ def main() -> None:
     ]
     for name, v in best.items():
         lines.append(f"| {name} | {v:.1f} | {v * base.batch_size:.0f} | {v / ref:.2f}x |")
-    print("\n".join(lines))
-    if not args.no_write:
-        write_block("learner", "Learner speed at the paper's size", lines)
+    publish("learner", "Learner speed at the paper's size", lines, write=not args.no_write)
 
 
 if __name__ == "__main__":

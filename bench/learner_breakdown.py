@@ -30,7 +30,7 @@ from agent.config import paper  # noqa: E402
 from agent.ddpg import DDPG  # noqa: E402
 from agent.relabel import Batch, sample_batch  # noqa: E402
 from bench.learner import filled_trainer  # noqa: E402
-from bench.results import write_block  # noqa: E402
+from bench.results import publish  # noqa: E402
 from bench.timing import rate  # noqa: E402
 
 CATEGORIES = {
@@ -113,9 +113,7 @@ def main() -> None:
         f"| inside the update (all its mm/addmm) | {in_update:.2f} |",
         *(f"| bare {m}x{k} @ {k}x{n} | {matmul_rate(m, n, k, 2.0):.2f} |" for m, n, k in MATMUL_SHAPES),
     ]
-    print("\n".join(lines))
-    if not args.no_write:
-        write_block("learner-breakdown", "Where the learner's time goes", lines)
+    publish("learner-breakdown", "Where the learner's time goes", lines, write=not args.no_write)
 
 
 if __name__ == "__main__":

@@ -21,3 +21,10 @@ def write_block(key: str, title: str, lines: list[str], path: Path = RESULTS, ki
     tmp.write_text(text)
     os.replace(tmp, path)
     print(f"wrote {path} ({key})")
+
+
+def publish(key: str, title: str, lines: list[str], write: bool) -> None:
+    """Print a bench's block, and put it into docs/RESULTS.md unless the run said --no-write."""
+    print("\n".join(lines))
+    if write:
+        write_block(key, title, lines)
