@@ -31,7 +31,8 @@ from scenes.markers import GoalMarkers
 log = logging.getLogger("protoge.lab")
 DEFAULT_AGENT = "push-objgrip-futureactual"
 FPS = 25.0  # Fetch steps are 0.04 s, so speed 1x plays 25 steps per second
-HELP = Path(__file__).resolve().parent.parent / "static" / "help.md"  # the GUI's Help folder
+REPO = Path(__file__).resolve().parent.parent
+HELP = REPO / "static" / "help.md"  # the GUI's Help folder
 CAMERA = {"position": (2.15, 0.05, 1.05), "look_at": (1.3, 0.75, 0.425)}
 
 
@@ -536,10 +537,9 @@ class Lab:
         checkpoints_dir: Path | None = None,
         max_jobs: int = 2,
     ):
-        repo = Path(__file__).resolve().parent.parent
         self.help_text = HELP.read_text(encoding="utf-8")
         self.runs_dir = Path(runs_dir)
-        self.agents = Agents(self.runs_dir, checkpoints_dir or repo / "checkpoints")
+        self.agents = Agents(self.runs_dir, checkpoints_dir or REPO / "checkpoints")
         self.jobs = JobManager(self.runs_dir, self.agents, max_running=max_jobs)
         self.scenes = SceneCache()
         self.sessions: dict[int, Session] = {}
