@@ -31,6 +31,22 @@ OBJECT_VELP = slice(14, 17)  # object linear velocity relative to the gripper, t
 OBJECT_VELR = slice(17, 20)
 GRIP_VELP = slice(20, 23)
 GRIPPER_VEL = slice(23, 25)
+#: A name per dim of the 25-D observation, for reports and the lab's readout.
+OBS_NAMES = tuple(
+    f"{part}.{axis}"
+    for part, axes in (
+        ("grip_pos", "xyz"),
+        ("object_pos", "xyz"),
+        ("object_rel_pos", "xyz"),
+        ("gripper_state", "lr"),
+        ("object_rot", "xyz"),
+        ("object_velp", "xyz"),
+        ("object_velr", "xyz"),
+        ("grip_velp", "xyz"),
+        ("gripper_vel", "lr"),
+    )
+    for axis in axes
+)
 OBS_DIM = {"push": 25, "pickandplace": 25, "slide": 25, "pushandreach": 25, "reach": 10}
 
 #: Success threshold of the native Fetch goals, in metres.
@@ -236,19 +252,40 @@ def _objgrip_space(env: str) -> GoalSpace:
     )
 
 
+#: ALL's bound on object_rel_pos. The object and gripper criteria already place
+#: object - gripper within 0.05 + 0.05 of its target per dim; the paper's 0.05 asked
+#: more of the difference than of the positions it is made of, and failed a quarter
+#: of the final states of an agent that solves Push (bench/all_criteria.py).
+REL_THRESHOLD = 2 * FEATURE_THRESHOLD
+
+
 def _all_criteria(grip_norm: Literal["l2", "linf"]) -> tuple[Criterion, ...]:
-    others = tuple(i for i in range(25) if i not in _range(OBJECT) + _range(GRIP))
+    """ALL's success test. The object part keeps the coarse ball, so the subset
+    property holds whatever the other criteria say; they only shrink the set.
+
+    The object's Euler angles are left out of the test (the goal still carries them).
+    The Fetch object is a cube: resting on any face, turned by any yaw, it is the same
+    resting box, yet its Euler angles jump between such poses (by pi/2 when it tips,
+    and the yaw drifts as it is pushed). The paper's 0.05 rad on all three failed 45 %
+    of the final states of an agent that solves Push, an agent could meet it only by
+    never turning the box, and a random push never shows it how (bench/all_criteria.py
+    measures this; docs/RESULTS.md has the numbers and the curves).
+    """
+    velocities = _range(OBJECT_VELP) + _range(OBJECT_VELR) + _range(GRIP_VELP) + _range(GRIPPER_VEL)
     return (
         Criterion(_range(OBJECT), "l2", COARSE_THRESHOLD),
         Criterion(_range(GRIP), grip_norm, FEATURE_THRESHOLD),
-        Criterion(others, "linf", FEATURE_THRESHOLD),
+        Criterion(_range(REL), "linf", REL_THRESHOLD),
+        Criterion(_range(GRIPPER_STATE), "linf", FEATURE_THRESHOLD),
+        Criterion(velocities, "linf", FEATURE_THRESHOLD),
     )
 
 
 def _all_space(env: str) -> GoalSpace:
     # State-goal: the whole observation. Positions as in OBJGRIP; object_rel_pos made
     # consistent with them (object - gripper = -offset); fingers as FINGERS says;
-    # rotation and all velocities 0, as in the paper (a resting, upright object).
+    # rotation and all velocities 0, as in the paper (a resting, upright object); what
+    # success then asks of each part is `_all_criteria`'s to say.
     off = np.asarray(GRIP_OFFSET[env])
     matrix = np.zeros((3, 25))
     matrix[:, OBJECT] = np.eye(3)

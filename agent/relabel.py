@@ -11,6 +11,7 @@ from agent.goals import GoalSpace
 from agent.replay import EpisodeBuffer
 
 FUTURE, ACTUAL, REAL = 0, 1, 2
+SOURCE_NAMES = ("future", "actual", "real")
 
 
 class Batch(NamedTuple):
@@ -33,6 +34,20 @@ def goal_sources(batch_size: int, mix: RelabelMix) -> np.ndarray:
     src[:n_future] = FUTURE
     src[n_future : n_future + n_actual] = ACTUAL
     return src
+
+
+def reached_by_source(reward: np.ndarray, src: np.ndarray) -> np.ndarray:
+    """(3, 2) counts [rows with reward 0, rows] per source (FUTURE, ACTUAL, REAL).
+
+    The share of relabelled goals that a transition reaches is the control signal HER
+    lives on: a source whose goals are never reached teaches the critic only "-1"
+    (issue "Results 2" measures it per goal space).
+    """
+    out = np.zeros((3, 2), dtype=np.int64)
+    for s in (FUTURE, ACTUAL, REAL):
+        rows = src == s
+        out[s] = int(np.count_nonzero(reward[rows] == 0.0)), int(np.count_nonzero(rows))
+    return out
 
 
 def relabel_goals(

@@ -31,7 +31,7 @@ from agent.evaluate import run_episodes
 from agent.fastfetch import FastFetch
 from agent.goals import GoalSpace, coarse_space_name, goal_space
 from agent.normalizer import Normalizer
-from agent.relabel import sample_batch
+from agent.relabel import SOURCE_NAMES, goal_sources, reached_by_source, sample_batch
 from agent.replay import EpisodeBuffer
 
 EVAL_SEED_BASE = 1_000_003
@@ -87,6 +87,9 @@ class Trainer:
         self.train_successes: list[float] = []
         self.evals = 0
         self.first_reset = True
+        # Rows of each batch by goal source; sources are assigned by position (relabel.py).
+        self.batch_sources = goal_sources(cfg.batch_size, cfg.mix)
+        self.reached = np.zeros((3, 2), dtype=np.int64)  # since the last evaluation
         if init is not None:
             load_weights_into(self.agent, Path(init), self.space)
         self.behaviour = copy.deepcopy(self.agent.actor).requires_grad_(False)  # acts while the actor learns
@@ -146,6 +149,7 @@ class Trainer:
         while self.update_credit >= 1.0:
             self.update_credit -= 1.0
             batch = sample_batch(self.buffer, cfg.batch_size, cfg.mix, self.space, self.rng)
+            self.reached += reached_by_source(batch.reward, self.batch_sources)
             metrics_acc.append(self.agent.update(batch))
 
     def _rollout(
@@ -249,7 +253,14 @@ class Trainer:
             "transitions_per_s": (self.env_steps - steps0) / span,
             "eval_s": round(eval_s, 2),
             **losses,
+            # Share of sampled rows whose (relabelled) goal the transition reaches.
+            **{
+                f"reached_{name}": float(hit / rows)
+                for name, (hit, rows) in zip(SOURCE_NAMES, self.reached, strict=True)
+                if rows
+            },
         }
+        self.reached[:] = 0
         self.wall += eval_s
         with open(self.run_dir / "metrics.jsonl", "a") as f:
             f.write(json.dumps(line) + "\n")

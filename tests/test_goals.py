@@ -99,6 +99,24 @@ def test_objgrip_protoge_places_gripper_above_box():
     np.testing.assert_allclose(all_goal[11:], 0)  # rotation and velocities
 
 
+@pytest.mark.parametrize("env", ["push", "pickandplace", "pushandreach"])
+def test_all_accepts_any_resting_pose_of_the_cube_at_its_target(env):
+    """A cube that tipped onto another face or turned while pushed is still the resting
+    box the Protoge asks for: ALL's success ignores the Euler angles (goals.py says why)."""
+    space = goal_space(env, "all")
+    coarse = np.array([1.3, 0.7, 0.425] + ([1.25, 0.8, 0.6] if env == "pushandreach" else []))
+    state = space.protoge(coarse).copy()
+    for rot in ([np.pi / 2, 0.0, 0.0], [0.0, -np.pi / 2, 0.0], [0.0, 0.0, 0.7], [np.pi, 0.3, -2.0]):
+        state[11:14] = rot
+        assert space.success(state, space.protoge(coarse))
+    moving = state.copy()
+    moving[14] = 0.06  # the object still moving (velp x dt) is not at rest
+    assert not space.success(moving, space.protoge(coarse))
+    apart = state.copy()
+    apart[6] += 0.11  # object - gripper beyond what the two position criteria allow
+    assert not space.success(apart, space.protoge(coarse))
+
+
 def test_reward_is_sparse_float32():
     s = goal_space("push", "obj")
     r = s.reward(np.array([[0, 0, 0], [1, 1, 1]]), np.array([[0, 0, 0.01], [0, 0, 0]]))
