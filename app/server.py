@@ -26,7 +26,9 @@ from agent.policy import Policy, load_policy
 from app.jobs import Agents, JobManager, JobSpec
 from app.simulator import GoalError, Rollout, Simulator
 from scenes.convert import BodyMesh, body_meshes
+from scenes.lighting import background_rgb, headlight, model_lights
 from scenes.markers import GoalMarkers
+from scenes.viser_scene import MujocoScene, SceneLook
 
 log = logging.getLogger("protoge.lab")
 DEFAULT_AGENT = "push-objgrip-futureactual"
@@ -42,6 +44,7 @@ class EnvScene:
 
     env: str
     bodies: list[BodyMesh]
+    look: SceneLook
 
     @property
     def body_ids(self) -> np.ndarray:
@@ -59,7 +62,9 @@ class SceneCache:
                 from agent.envs import make_env
 
                 e = make_env(env)
-                self._scenes[env] = EnvScene(env, body_meshes(e.unwrapped.model))
+                model = e.unwrapped.model
+                look = SceneLook(tuple(model_lights(model)), headlight(model), background_rgb(model))
+                self._scenes[env] = EnvScene(env, body_meshes(model), look)
                 e.close()
             return self._scenes[env]
 
@@ -78,13 +83,14 @@ class Session:
         self.rollout: Rollout | None = None
         self.frame = 0
         self.playing = False
-        self.body_handles: list = []
+        self.mj_scene: MujocoScene | None = None
         self.rng = np.random.default_rng()
         self._build_gui()
         self.markers = GoalMarkers(client.scene)
         client.camera.position = CAMERA["position"]
         client.camera.look_at = CAMERA["look_at"]
         client.camera.up_direction = (0.0, 0.0, 1.0)
+        client.camera.on_update(self._on_camera)
         client.scene.on_click()(self._on_scene_click)
         self.worker = threading.Thread(target=self._work, name=f"sim-{client.client_id}", daemon=True)
         self.player = threading.Thread(target=self._play, name=f"play-{client.client_id}", daemon=True)
@@ -180,12 +186,10 @@ class Session:
         scene = self.lab.scenes.get(env)
         self.playing = False
         self.rollout = None
-        for h in self.body_handles:
-            h.remove()
-        self.body_handles = []
-        sc = self.client.scene
-        for b in scene.bodies:
-            self.body_handles.append(sc.add_mesh_trimesh(f"/bodies/{b.body_id}", b.mesh))
+        if self.mj_scene is not None:
+            self.mj_scene.remove()
+        self.mj_scene = MujocoScene(self.client.scene, scene.bodies, scene.look)
+        self.mj_scene.follow_camera(self.client.camera.position, self.client.camera.look_at)
         self.sim = Simulator(env, scene.body_ids)
         if self.env_dd.value != env:
             self.env_dd.value = env
@@ -303,10 +307,15 @@ class Session:
             self._show_frame(int(self.scrub.value))
 
     def _set_poses(self, poses: np.ndarray) -> None:
-        with self.client.atomic():
-            for h, p in zip(self.body_handles, poses, strict=True):
-                h.position = p[:3]
-                h.wxyz = p[3:]
+        if self.mj_scene is not None:
+            with self.client.atomic():
+                self.mj_scene.set_poses(poses)
+
+    def _on_camera(self, camera) -> None:
+        """MuJoCo's headlight shines along the view, so it follows this tab's camera."""
+        scene = self.mj_scene
+        if scene is not None:
+            scene.follow_camera(camera.position, camera.look_at)
 
     def _show_frame(self, k: int) -> None:
         r = self.rollout

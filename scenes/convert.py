@@ -1,8 +1,9 @@
-"""MuJoCo model -> trimesh, one merged mesh per body (pure functions of `mj_model`).
+"""MuJoCo model -> meshes, one part per visual geom, grouped by body (pure functions of `mj_model`).
 
 Built once per env; per frame only body poses (`xpos`, `xquat`) change. Geoms of mocap
 bodies (the Fetch crosshair that drives the gripper) are left out, as are fully
-transparent geoms. Textures are not converted: each geom gets its material colour.
+transparent geoms. Textures are not converted: each geom gets the colour MuJoCo's
+renderer gives it (`geom_rgba`), so a part is one mesh with one colour and opacity.
 
 We evaluated `mjviser` (PyPI, 0.0.14): it renders Fetch models fine but brings a full
 viewer GUI of its own and one scene for all clients. The lab needs per-client scenes
@@ -20,18 +21,41 @@ import trimesh
 PLANE_HALF_SIZE = 1.0  # MuJoCo planes are infinite when size is 0; draw a finite patch
 
 
+#: MuJoCo's default geom rgba; a geom whose own rgba differs from it ignores its material's.
+DEFAULT_GEOM_RGBA = np.array([0.5, 0.5, 0.5, 1.0], dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class GeomPart:
+    geom_id: int
+    mesh: trimesh.Trimesh  # in the body frame
+    rgba: np.ndarray  # (4,) in [0, 1], as `geom_rgba` says
+
+
 @dataclass(frozen=True)
 class BodyMesh:
     body_id: int
     name: str
-    mesh: trimesh.Trimesh  # in the body frame, with per-vertex colours
-    geom_count: int
+    parts: tuple[GeomPart, ...]
+
+    @property
+    def geom_count(self) -> int:
+        return len(self.parts)
 
 
 def geom_rgba(model: mujoco.MjModel, g: int) -> np.ndarray:
-    """The colour MuJoCo would draw: the material's rgba when the geom has one."""
+    """The colour MuJoCo draws a geom with (XML reference, geom/rgba; `mjv_updateScene`).
+
+    The geom's own rgba takes precedence over its material's whenever it differs
+    from the default (0.5 0.5 0.5 1), or when there is no material. Fetch's arm links
+    carry a white material but a blue rgba, so they are blue. Comparing in float32,
+    as the model stores them, keeps "equal to the default" exact.
+    """
+    own = model.geom_rgba[g].astype(np.float32)
     mat = model.geom_matid[g]
-    return (model.mat_rgba[mat] if mat >= 0 else model.geom_rgba[g]).astype(np.float64)
+    if mat < 0 or not np.array_equal(own, DEFAULT_GEOM_RGBA):
+        return own.astype(np.float64)
+    return model.mat_rgba[mat].astype(np.float64)
 
 
 def geom_mesh(model: mujoco.MjModel, g: int) -> trimesh.Trimesh | None:
@@ -88,21 +112,18 @@ def visual_geoms(model: mujoco.MjModel) -> list[int]:
 
 
 def body_meshes(model: mujoco.MjModel) -> list[BodyMesh]:
-    """One merged, coloured mesh per body that has visual geoms (body frame)."""
-    per_body: dict[int, list[trimesh.Trimesh]] = {}
+    """Per body with visual geoms, its geoms' shapes in the body frame and their colours."""
+    per_body: dict[int, list[GeomPart]] = {}
     for g in visual_geoms(model):
         mesh = geom_mesh(model, g)
         if mesh is None:
             continue
         mesh.apply_transform(_pose_matrix(model.geom_pos[g], model.geom_quat[g]))
-        rgba = np.clip(geom_rgba(model, g) * 255, 0, 255).astype(np.uint8)
-        mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.tile(rgba, (len(mesh.vertices), 1)))
-        per_body.setdefault(int(model.geom_bodyid[g]), []).append(mesh)
+        per_body.setdefault(int(model.geom_bodyid[g]), []).append(GeomPart(g, mesh, geom_rgba(model, g)))
     out = []
-    for body, meshes in sorted(per_body.items()):
+    for body, parts in sorted(per_body.items()):
         name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, body) or f"body{body}"
-        merged = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
-        out.append(BodyMesh(body, name, merged, len(meshes)))
+        out.append(BodyMesh(body, name, tuple(parts)))
     return out
 
 

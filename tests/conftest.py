@@ -51,6 +51,24 @@ def tiny_checkpoints(tmp_path_factory):
     return root
 
 
+class HeadlessCamera(SimpleNamespace):
+    """A tab's camera: the pose the lab sets, and the update callbacks it registers."""
+
+    def __init__(self):
+        super().__init__(position=(0.0, 0.0, 1.0), look_at=(0.0, 0.0, 0.0), up_direction=None)
+        self.callbacks = []
+
+    def on_update(self, callback):
+        self.callbacks.append(callback)
+        return callback
+
+    def move(self, position, look_at):
+        """What a browser does when the user orbits: new pose, then the callbacks."""
+        self.position, self.look_at = position, look_at
+        for cb in self.callbacks:
+            cb(self)
+
+
 class HeadlessClient:
     """Stands in for a browser tab: the server's own scene and GUI APIs."""
 
@@ -58,7 +76,7 @@ class HeadlessClient:
         self.gui = server.gui
         self.scene = server.scene
         self.client_id = -1
-        self.camera = SimpleNamespace(position=None, look_at=None, up_direction=None)
+        self.camera = HeadlessCamera()
         self._server = server
 
     def atomic(self):

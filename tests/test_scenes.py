@@ -7,7 +7,8 @@ import viser
 
 from agent.envs import make_env
 from agent.goals import goal_space
-from scenes.convert import body_meshes, body_poses, visual_geoms
+from scenes.convert import body_meshes, body_poses, geom_rgba, visual_geoms
+from scenes.lighting import background_rgb, headlight, headlight_position, model_lights
 from scenes.markers import GoalMarkers, protoge_positions, protoge_readout
 
 
@@ -25,7 +26,61 @@ def test_every_visual_geom_is_converted_and_no_crosshair(env):
     assert "table0" in names and "robot0:gripper_link" in names
     assert ("object0" in names) == (env != "reach")
     for b in bodies:
-        assert len(b.mesh.faces) > 0 and b.mesh.visual.vertex_colors.shape[0] == len(b.mesh.vertices)
+        for part in b.parts:
+            assert len(part.mesh.faces) > 0 and part.rgba.shape == (4,)
+
+
+@pytest.mark.parametrize("env", ["push", "pickandplace", "slide", "reach", "pushandreach"])
+def test_geom_colours_are_the_ones_mujoco_draws(env):
+    """Every converted geom has the rgba MuJoCo's own scene builder gives it."""
+    e = make_env(env)
+    e.reset(seed=0)
+    model, data = e.unwrapped.model, e.unwrapped.data
+    scn = mujoco.MjvScene(model, maxgeom=1000)
+    mujoco.mjv_updateScene(
+        model,
+        data,
+        mujoco.MjvOption(),
+        mujoco.MjvPerturb(),
+        mujoco.MjvCamera(),
+        mujoco.mjtCatBit.mjCAT_ALL,
+        scn,
+    )
+    drawn = {
+        scn.geoms[k].objid: np.array(scn.geoms[k].rgba)
+        for k in range(scn.ngeom)
+        if scn.geoms[k].objtype == mujoco.mjtObj.mjOBJ_GEOM
+    }
+    parts = {p.geom_id: p for b in body_meshes(model) for p in b.parts}
+    assert set(parts) == set(visual_geoms(model)) and set(parts) <= set(drawn)
+    for g, part in parts.items():
+        np.testing.assert_allclose(part.rgba, drawn[g], atol=1e-6, err_msg=f"geom {g}")
+    by_name = {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g): g for g in parts}
+    blue = [0.086, 0.506, 0.767, 1.0]  # Fetch's arm links: rgba over a white material
+    np.testing.assert_allclose(geom_rgba(model, by_name["robot0:shoulder_lift_link"]), blue, atol=1e-6)
+    if env != "reach":
+        np.testing.assert_allclose(geom_rgba(model, by_name["object0"])[:3], [0.2, 0.2, 0.2], atol=1e-6)
+
+
+def test_lights_are_the_models_and_the_headlight():
+    model = make_env("push").unwrapped.model
+    lights = model_lights(model)
+    directional = [x for x in lights if x.kind == "directional"]
+    ambient = [x for x in lights if x.kind == "ambient"]
+    assert len(directional) == model.nlight == 1 and len(ambient) == 1
+    # light0 shines straight down: viser's directional light sits above the origin.
+    np.testing.assert_allclose(np.array(directional[0].position) / 5.0, -model.light_dir[0], atol=1e-9)
+    # three.js divides diffuse light by pi; MuJoCo does not.
+    assert directional[0].intensity == pytest.approx(np.pi * model.light_diffuse[0].max())
+    total_ambient = model.light_ambient[0].max() + model.vis.headlight.ambient[0]
+    assert ambient[0].intensity == pytest.approx(np.pi * total_ambient)
+    head = headlight(model)
+    assert head is not None and head.intensity == pytest.approx(np.pi * model.vis.headlight.diffuse[0])
+    # The headlight comes from the camera: placed behind it, relative to where it looks.
+    pos = np.array(headlight_position(np.array([2.0, 0.0, 1.0]), np.array([1.0, 0.0, 1.0])))
+    np.testing.assert_allclose(pos / np.linalg.norm(pos), [1.0, 0.0, 0.0])
+    rgb = background_rgb(model)
+    assert rgb is not None and rgb[1] > rgb[0] and rgb[1] > rgb[2]  # Fetch's green skybox
 
 
 def test_box_colour_and_poses_follow_mjdata():
@@ -35,7 +90,7 @@ def test_box_colour_and_poses_follow_mjdata():
     bodies = body_meshes(model)
     obj = next(b for b in bodies if b.name == "object0")
     # The box is a 5 cm cube; its mesh is in the body frame, centred at 0.
-    np.testing.assert_allclose(obj.mesh.extents, [0.05, 0.05, 0.05], atol=1e-9)
+    np.testing.assert_allclose(obj.parts[0].mesh.extents, [0.05, 0.05, 0.05], atol=1e-9)
     ids = np.array([b.body_id for b in bodies])
     before = body_poses(data, ids)
     for _ in range(5):

@@ -30,7 +30,10 @@ def test_session_starts_on_the_default_agent(lab):
     try:
         assert s.sim.env_name == "push" and s.policy is not None
         assert "OBJGRIP" in s.space_md.content
-        assert len(s.body_handles) == len(lab.scenes.get("push").bodies)
+        assert len(s.mj_scene.frames) == len(lab.scenes.get("push").bodies)
+        assert s.mj_scene.headlight is not None  # Fetch keeps MuJoCo's headlight on
+        s.client.camera.move((1.3, 2.0, 0.5), (1.3, 0.75, 0.5))  # the user orbits to the side
+        np.testing.assert_allclose(s.mj_scene.headlight.position, (0.0, 5.0, 0.0), atol=1e-9)
         assert s.help_md.content == lab.help_text and "Protoge" in lab.help_text
     finally:
         s.close()
