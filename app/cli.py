@@ -150,16 +150,26 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def _lab(args: argparse.Namespace) -> int:
+    import os
     import time
 
+    from app.access import LOOPBACK_HOSTS, TOKEN_ENV
     from app.server import Lab
 
-    if args.host not in ("127.0.0.1", "localhost", "::1"):
+    if args.host not in LOOPBACK_HOSTS:
         print(
-            f"warning: binding {args.host}: anyone who can reach this address can run jobs on this machine",
+            f"warning: binding {args.host}: anyone who can reach this address and has the URL's token "
+            "can run jobs on this machine",
             file=sys.stderr,
         )
-    lab = Lab(host=args.host, port=args.port, runs_dir=args.runs)
+    if args.no_token:
+        print(
+            "WARNING: --no-token: every local user and program can drive this lab "
+            "(other websites still cannot: Origin and Host are checked)",
+            file=sys.stderr,
+        )
+    token = args.token or os.environ.get(TOKEN_ENV) or None
+    lab = Lab(host=args.host, port=args.port, runs_dir=args.runs, token=token, no_token=args.no_token)
     agents = lab.agents.list()
     default = "push-objgrip-futureactual"
     print(
@@ -198,6 +208,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--port", type=int, default=8080)
     p.add_argument("--runs", type=Path, default=Path("runs"), help="run directory for jobs and agents")
+    p.add_argument(
+        "--token", default=None, help="access token (default: $PROTOGE_LAB_TOKEN, else a random one)"
+    )
+    p.add_argument(
+        "--no-token", action="store_true", help="no token (loopback only; any local user can drive it)"
+    )
     args = parser.parse_args(argv)
     from agent.checkpoint import CheckpointError
 

@@ -23,6 +23,7 @@ import viser.uplot as uplot
 from agent.checkpoint import CheckpointError
 from agent.goals import ENVS, coarse_space_name, goal_space, space_names
 from agent.policy import Policy, load_policy
+from app.access import LOOPBACK_HOSTS, AccessPolicy, guarded_viser, new_token
 from app.jobs import Agents, JobManager, JobSpec
 from app.simulator import GoalError, Rollout, Simulator
 from scenes.convert import BodyMesh, body_meshes
@@ -545,7 +546,17 @@ class Lab:
         runs_dir: Path = Path("runs"),
         checkpoints_dir: Path | None = None,
         max_jobs: int = 2,
+        token: str | None = None,
+        no_token: bool = False,
     ):
+        """`token`: the access token (a random one when None); `no_token`: none at all,
+        which only loopback allows (any local user, but still no other website)."""
+        loopback = host in LOOPBACK_HOSTS
+        if no_token and not loopback:
+            raise ValueError(f"--no-token is for loopback only; binding {host} needs the token")
+        if token is not None and len(token) < 16:
+            raise ValueError("the access token must be at least 16 characters")
+        self.access = AccessPolicy(None if no_token else (token or new_token()), loopback)
         self.help_text = HELP.read_text(encoding="utf-8")
         self.runs_dir = Path(runs_dir)
         self.agents = Agents(self.runs_dir, checkpoints_dir or REPO / "checkpoints")
@@ -553,14 +564,23 @@ class Lab:
         self.scenes = SceneCache()
         self.sessions: dict[int, Session] = {}
         self._lock = threading.Lock()
-        self.server = viser.ViserServer(host=host, port=port, label="ProtoGE Lab", verbose=False)
+        with guarded_viser(self.access):
+            self.server = viser.ViserServer(host=host, port=port, label="ProtoGE Lab", verbose=False)
+        self.access.port = self.server.get_port()
         self.server.scene.set_up_direction("+z")
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)
 
     @property
+    def base_url(self) -> str:
+        host = self.server.get_host()
+        return f"http://{'[' + host + ']' if ':' in host else host}:{self.server.get_port()}"
+
+    @property
     def url(self) -> str:
-        return f"http://{self.server.get_host()}:{self.server.get_port()}"
+        """The URL to open: it carries the token, which the page swaps for a cookie."""
+        token = self.access.token
+        return self.base_url + (f"/?token={token}" if token else "/")
 
     def default_env(self) -> str:
         meta = self.agents.list().get(DEFAULT_AGENT)

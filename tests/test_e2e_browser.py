@@ -38,6 +38,11 @@ def test_click_a_goal_and_play_in_chromium(tmp_path):
             pixels = np.asarray(Image.open(shots / "lab-start.png").convert("L"), dtype=np.float64)
             scene_part = pixels[100:700, 300:850]  # left of the GUI panel: the 3-D view
             assert scene_part.std() > 20, "the WebGL canvas looks blank"
+            rgb = np.asarray(Image.open(shots / "lab-start.png").convert("RGB"), dtype=np.int32)[
+                100:700, 300:850
+            ]
+            blue = (rgb[..., 2] > 150) & (rgb[..., 0] < 80) & (rgb[..., 1] > 60) & (rgb[..., 1] < 170)
+            assert blue.mean() > 0.005, "MuJoCo draws Fetch's arm links blue (geom rgba over material)"
 
             # The camera looks at the table centre: a click there sets the goal.
             page.mouse.click(640, 400)

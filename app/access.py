@@ -1,0 +1,135 @@
+"""Who may use the lab: a token as Jupyter does it, and Host and Origin checks on every request.
+
+Binding 127.0.0.1 does not make the lab "this machine only": every page the user's
+browser opens can open a websocket to 127.0.0.1, and a websocket that takes any
+Origin and no credential lets that page start processes here. So:
+
+- a random token (or `--token`, or `PROTOGE_LAB_TOKEN`) is printed in the lab's URL;
+  opening `/?token=...` swaps it for an HttpOnly, SameSite=Strict cookie and redirects
+  to `/`, and every other request, the websocket handshake included, must carry it;
+- the websocket handshake must come from the lab's own page: its Origin must be
+  `http://` plus the Host it was sent to (another site's page sends its own origin);
+- on loopback, the Host header must name loopback (`127.0.0.1`, `localhost`, `[::1]`),
+  which stops DNS rebinding (a hostile name that resolves to 127.0.0.1).
+
+Mechanism: viser serves its page and its websocket from one `websockets` server and
+offers no hook of its own; websockets' `process_request` runs for every request
+before the handshake. `guarded_viser` wraps the one that viser passes, for the
+server being built only (viser enters `serve` before `ViserServer()` returns), so
+viser itself stays unpatched. The token is compared in constant time.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hmac
+import http
+import secrets
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass
+from urllib.parse import parse_qs, urlsplit
+
+from websockets.datastructures import Headers
+from websockets.http11 import Request, Response
+
+LOOPBACK_HOSTS = frozenset({"127.0.0.1", "localhost", "::1"})
+TOKEN_ENV = "PROTOGE_LAB_TOKEN"
+_PATCH_LOCK = threading.Lock()
+
+
+def new_token() -> str:
+    return secrets.token_urlsafe(24)
+
+
+@dataclass
+class AccessPolicy:
+    """What a request must show. `token=None` is `--no-token` (loopback only)."""
+
+    token: str | None
+    loopback: bool
+    port: int = 0
+    """The bound port, set once the server runs (cookies are shared across ports)."""
+
+    @property
+    def cookie_name(self) -> str:
+        return f"protoge-lab-token-{self.port}"
+
+    def check(self, request: Request) -> Response | None:
+        """None lets the request through; otherwise the refusal to send."""
+        host = request.headers.get("Host", "")
+        if self.loopback and _hostname(host) not in LOOPBACK_HOSTS:
+            return _refuse(http.HTTPStatus.FORBIDDEN, f"Host {host!r} is not this lab's (loopback only)")
+        if request.headers.get("Upgrade", "").lower() == "websocket":
+            origin = request.headers.get("Origin")
+            if origin not in (f"http://{host}", f"https://{host}"):
+                return _refuse(http.HTTPStatus.FORBIDDEN, f"websocket from origin {origin!r} refused")
+            if not self._has_cookie(request):
+                return _refuse(http.HTTPStatus.FORBIDDEN, "websocket without the lab's token refused")
+            return None
+        if self.token is None:
+            return None
+        offered = parse_qs(urlsplit(request.path).query).get("token", [""])[0]
+        if offered and hmac.compare_digest(offered.encode(), self.token.encode()):
+            headers = Headers()
+            headers["Location"] = urlsplit(request.path).path or "/"
+            headers["Set-Cookie"] = (
+                f"{self.cookie_name}={self.token}; Path=/; HttpOnly; SameSite=Strict; Max-Age=2592000"
+            )
+            headers["Content-Length"] = "0"
+            return Response(http.HTTPStatus.SEE_OTHER, "See Other", headers, b"")
+        if self._has_cookie(request):
+            return None
+        return _refuse(
+            http.HTTPStatus.FORBIDDEN,
+            "ProtoGE Lab needs its token: open the URL that `protoge lab` printed (it ends in ?token=...)",
+        )
+
+    def _has_cookie(self, request: Request) -> bool:
+        if self.token is None:
+            return True
+        for header in request.headers.get_all("Cookie"):
+            for part in header.split(";"):
+                name, _, value = part.strip().partition("=")
+                if name == self.cookie_name and hmac.compare_digest(value.encode(), self.token.encode()):
+                    return True
+        return False
+
+
+def _hostname(host_header: str) -> str:
+    host = host_header.strip().lower()
+    if host.startswith("["):  # [::1]:8080
+        return host[1 : host.find("]")] if "]" in host else host
+    return host.rsplit(":", 1)[0] if host.count(":") == 1 else host
+
+
+def _refuse(status: http.HTTPStatus, why: str) -> Response:
+    body = f"{status.value} {status.phrase}: {why}\n".encode()
+    headers = Headers()
+    headers["Content-Type"] = "text/plain; charset=utf-8"
+    headers["Content-Length"] = str(len(body))
+    return Response(status.value, status.phrase, headers, body)
+
+
+@contextlib.contextmanager
+def guarded_viser(policy: AccessPolicy) -> Iterator[None]:
+    """While a `viser.ViserServer` is built inside this block, its server checks `policy` first."""
+    import websockets.asyncio.server as ws_server
+
+    original = ws_server.serve
+
+    def serve(handler, *args, process_request=None, **kwargs):
+        def guarded(connection, request: Request):
+            refused = policy.check(request)
+            if refused is not None:
+                return refused
+            return process_request(connection, request) if process_request is not None else None
+
+        return original(handler, *args, process_request=guarded, **kwargs)
+
+    with _PATCH_LOCK:
+        ws_server.serve = serve
+        try:
+            yield
+        finally:
+            ws_server.serve = original

@@ -1,0 +1,102 @@
+"""The lab refuses every page but its own and every client without its token (real sockets)."""
+
+import http.client
+
+import pytest
+import viser
+from websockets.exceptions import InvalidStatus
+from websockets.sync.client import connect
+
+from app.server import Lab
+from tests.conftest import free_port
+
+TOKEN = "t0k3n-for-tests-only-0123456789"
+PROTOCOL = f"viser-v{viser.__version__}"
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory, tiny_checkpoints):
+    lab = Lab(
+        port=free_port(),
+        runs_dir=tmp_path_factory.mktemp("runs"),
+        checkpoints_dir=tiny_checkpoints,
+        token=TOKEN,
+    )
+    yield lab
+    lab.stop()
+
+
+def _get(lab, path, headers=None):
+    conn = http.client.HTTPConnection("127.0.0.1", lab.server.get_port(), timeout=10)
+    conn.request("GET", path, headers={"Host": f"127.0.0.1:{lab.server.get_port()}", **(headers or {})})
+    resp = conn.getresponse()
+    body = resp.read()
+    conn.close()
+    return resp, body
+
+
+def _ws(lab, origin, cookie=None, host=None):
+    port = lab.server.get_port()
+    headers = {"Cookie": cookie} if cookie else {}
+    if host:
+        headers["Host"] = host
+    return connect(
+        f"ws://127.0.0.1:{port}",
+        origin=origin,
+        subprotocols=[PROTOCOL],
+        additional_headers=headers,
+        open_timeout=10,
+    )
+
+
+def cookie(lab):
+    return f"{lab.access.cookie_name}={TOKEN}"
+
+
+def test_page_needs_the_token_then_a_cookie(lab):
+    resp, body = _get(lab, "/")
+    assert resp.status == 403 and b"token" in body
+    resp, _ = _get(lab, "/?token=wrong-token-of-same-length-xx")
+    assert resp.status == 403
+    resp, _ = _get(lab, f"/?token={TOKEN}")
+    assert resp.status == 303 and resp.getheader("Location") == "/"
+    set_cookie = resp.getheader("Set-Cookie")
+    assert set_cookie.startswith(cookie(lab)) and "HttpOnly" in set_cookie and "SameSite=Strict" in set_cookie
+    resp, body = _get(lab, "/", {"Cookie": cookie(lab)})
+    assert resp.status == 200 and b"<html" in body.lower()
+    assert lab.url.endswith(f"/?token={TOKEN}")
+
+
+def test_foreign_host_is_refused_dns_rebinding(lab):
+    resp, _ = _get(lab, f"/?token={TOKEN}", {"Host": f"evil.example:{lab.server.get_port()}"})
+    assert resp.status == 403
+
+
+def test_websocket_from_another_origin_or_without_token_is_refused(lab):
+    own = f"http://127.0.0.1:{lab.server.get_port()}"
+    with pytest.raises(InvalidStatus) as e:
+        _ws(lab, "http://evil.example", cookie(lab))  # a page of another site, even with the cookie
+    assert e.value.response.status_code == 403
+    with pytest.raises(InvalidStatus) as e:
+        _ws(lab, None, cookie(lab))  # no Origin: not a page of the lab
+    assert e.value.response.status_code == 403
+    with pytest.raises(InvalidStatus) as e:
+        _ws(lab, own)  # the lab's origin, but no token
+    assert e.value.response.status_code == 403
+    with pytest.raises(InvalidStatus) as e:
+        _ws(lab, own, f"{lab.access.cookie_name}=not-the-token")
+    assert e.value.response.status_code == 403
+
+
+def test_websocket_with_the_token_from_the_labs_page_gets_a_session(lab):
+    own = f"http://127.0.0.1:{lab.server.get_port()}"
+    with _ws(lab, own, cookie(lab)) as ws:
+        first = ws.recv(timeout=20)  # viser starts streaming the scene and GUI at once
+        assert len(first) > 0
+
+
+def test_no_token_is_loopback_only(tmp_path):
+    with pytest.raises(ValueError, match="loopback only"):
+        Lab(host="0.0.0.0", port=free_port(), runs_dir=tmp_path, no_token=True)
+    with pytest.raises(ValueError, match="16 characters"):
+        Lab(port=free_port(), runs_dir=tmp_path, token="short")
