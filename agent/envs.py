@@ -2,7 +2,10 @@
 
 Training sees the wrapper: `desired_goal` is the Protoge of the env's goal,
 `achieved_goal` and the reward come from the training space. `info["is_success"]`
-stays the env's own coarse success, which is what evaluation reads.
+stays the env's own coarse success, which is what evaluation reads, and
+`info["coarse_goal"]` the env's own goal it is measured against. The wrapper keeps
+gymnasium's contract (`gymnasium.utils.env_checker.check_env` passes), so HER
+libraries can train on it; `agent.registry` gives its goal spaces gymnasium ids.
 """
 
 from __future__ import annotations
@@ -55,16 +58,29 @@ def make_env(env: str, **kwargs) -> gym.Env:
     return gym.make(env_id(env), **kwargs)
 
 
-class ProtogeWrapper(gym.Wrapper):
-    """Presents a Fetch env in goal space `space`; `is_success` stays coarse."""
+class ProtogeWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Presents a Fetch env in goal space `space`; `is_success` stays coarse.
 
-    def __init__(self, env: gym.Env, space: GoalSpace):
-        super().__init__(env)
+    Observations hold exactly the keys and dtypes of `observation_space` (checkers and
+    HER buffers allocate from it), so the env's own goal travels in
+    `info[ProtogeWrapper.COARSE_GOAL]` instead. `space` is a GoalSpace or its
+    `"env/space"` name (`"push/objgrip"`); the name is what `spec` records whenever
+    `goal_space` rebuilds the space, which keeps `env.spec` JSON-serializable and
+    `gym.make(env.spec)` able to make the same env again.
+    """
+
+    #: The `info` key holding the env's own (coarse) goal of the current episode.
+    COARSE_GOAL = "coarse_goal"
+
+    def __init__(self, env: gym.Env, space: GoalSpace | str):
+        space = resolve_space(space)
+        gym.utils.RecordConstructorArgs.__init__(self, space=_recorded_space(space))
+        gym.Wrapper.__init__(self, env)
+        _check_fits(env, space)
         self.space = space
-        obs_space = env.observation_space
         box = gym.spaces.Box(-np.inf, np.inf, shape=(space.dim,), dtype=np.float64)
         self.observation_space = gym.spaces.Dict(
-            observation=obs_space["observation"], achieved_goal=box, desired_goal=box
+            observation=env.observation_space["observation"], achieved_goal=box, desired_goal=box
         )
 
     def _convert(self, obs: dict) -> dict:
@@ -72,24 +88,78 @@ class ProtogeWrapper(gym.Wrapper):
             "observation": obs["observation"],
             "achieved_goal": self.space.achieved(obs["observation"]),
             "desired_goal": self.space.protoge(obs["desired_goal"]),
-            "coarse_goal": obs["desired_goal"],
         }
+
+    def _with_coarse_goal(self, obs: dict, info: dict) -> dict:
+        info[self.COARSE_GOAL] = obs["desired_goal"]
+        return info
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        return self._convert(obs), info
+        return self._convert(obs), self._with_coarse_goal(obs, info)
 
     def step(self, action):
         obs, _, terminated, truncated, info = self.env.step(action)
+        info = self._with_coarse_goal(obs, info)
         obs = self._convert(obs)
         reward = float(self.space.reward(obs["achieved_goal"], obs["desired_goal"]))
         return obs, reward, terminated, truncated, info
 
-    def compute_reward(self, achieved_goal, desired_goal, info=None):
-        return self.space.reward(achieved_goal, desired_goal)
+    def compute_reward(self, achieved_goal, desired_goal, info=None) -> np.ndarray:
+        """The training space's reward, batched as HER libraries call it.
+
+        `achieved_goal` and `desired_goal` are (dim,) or (..., dim) and broadcast; the
+        result is float32 of the leading shape ((N,) for (N, dim) inputs). `info` (a
+        dict, or one per goal as SB3 passes them) is not needed: the reward depends
+        on the goals alone.
+        """
+        a = np.asarray(achieved_goal, dtype=np.float64)
+        g = np.asarray(desired_goal, dtype=np.float64)
+        lead = np.broadcast_shapes(a.shape[:-1], g.shape[:-1])
+        a = np.broadcast_to(a, lead + a.shape[-1:]).reshape(-1, a.shape[-1])
+        g = np.broadcast_to(g, lead + g.shape[-1:]).reshape(-1, g.shape[-1])
+        return self.space.reward(a, g).reshape(lead)
+
+
+def resolve_space(space: GoalSpace | str) -> GoalSpace:
+    """A GoalSpace as given, or the one an `"env/space"` name (what specs record) names."""
+    if isinstance(space, GoalSpace):
+        return space
+    env, sep, name = space.partition("/")
+    if not sep:
+        raise ValueError(f"goal space {space!r}: expected 'env/space', e.g. 'push/objgrip'")
+    return goal_space(env, name)
+
+
+def _recorded_space(space: GoalSpace) -> GoalSpace | str:
+    """`"env/space"` when `goal_space` rebuilds exactly `space`; else the object itself,
+    so a hand-made space is still rebuilt faithfully (only not as JSON)."""
+    try:
+        rebuilt = goal_space(space.env, space.name)
+    except ValueError:
+        return space
+    same = (
+        rebuilt.achieved_index == space.achieved_index
+        and rebuilt.criteria == space.criteria
+        and np.array_equal(rebuilt.protoge_matrix, space.protoge_matrix)
+        and np.array_equal(rebuilt.protoge_offset, space.protoge_offset)
+    )
+    return f"{space.env}/{space.name}" if same else space
+
+
+def _check_fits(env: gym.Env, space: GoalSpace) -> None:
+    """Refuse a space made for another env's observation or goal size, at construction."""
+    obs_shape = env.observation_space["observation"].shape
+    goal_shape = env.observation_space["desired_goal"].shape
+    if obs_shape != (space.obs_dim,) or goal_shape != (space.coarse_dim,):
+        raise ValueError(
+            f"goal space {space.env}/{space.name} needs observations ({space.obs_dim},) and coarse goals "
+            f"({space.coarse_dim},); the env has {obs_shape} and {goal_shape}"
+        )
 
 
 def make_goal_env(env: str, space: str, **kwargs) -> ProtogeWrapper:
+    """`env` in goal space `space` (any `obj-<eps>` too; `agent.registry` ids name a fixed set)."""
     return ProtogeWrapper(make_env(env, **kwargs), goal_space(env, space))
 
 

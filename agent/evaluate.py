@@ -17,12 +17,14 @@ def run_episodes(
     episodes: int,
     seed: int,
     coarse: GoalSpace,
-    goal_key: str,
+    info_goal_key: str | None = None,
 ) -> dict:
     """Play `episodes` episodes on `envs` in lockstep batches, episode k reset with seed + k.
 
-    `act` maps batched {observation, desired_goal} to actions; `goal_key` names the
-    observation entry holding the coarse goal (training envs keep it beside the Protoge).
+    `act` maps batched {observation, desired_goal} to actions. The final distance is
+    measured to the env's own coarse goal: the observation's `desired_goal` for the
+    unmodified env, or `info[info_goal_key]` for a wrapper whose `desired_goal` is a
+    Protoge (ProtogeWrapper.COARSE_GOAL; the observation holds only declared keys).
     """
     succ, dist = [], []
     done = 0
@@ -36,7 +38,8 @@ def run_episodes(
             obs, infos = [s[0] for s in steps], [s[4] for s in steps]
         for o, info in zip(obs, infos, strict=True):
             succ.append(float(info["is_success"]))
-            dist.append(float(np.linalg.norm(coarse.achieved(o["observation"]) - o[goal_key])))
+            goal = o["desired_goal"] if info_goal_key is None else info[info_goal_key]
+            dist.append(float(np.linalg.norm(coarse.achieved(o["observation"]) - goal)))
         done += len(batch)
     return {
         "success_rate": float(np.mean(succ)),
@@ -50,7 +53,7 @@ def evaluate_policy(policy: Policy, episodes: int = 100, seed: int = 123, n_envs
     coarse = goal_space(policy.env, coarse_space_name(policy.env))
     envs = [make_env(policy.env) for _ in range(min(n_envs, episodes))]
     try:
-        result = run_episodes(envs, policy, episodes, seed, coarse, "desired_goal")
+        result = run_episodes(envs, policy, episodes, seed, coarse)
     finally:
         for e in envs:
             e.close()

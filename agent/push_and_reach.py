@@ -62,6 +62,13 @@ class PushAndReachEnv(MujocoFetchPushEnv):
             obs["desired_goal"] = np.zeros(6)
         return obs
 
+    def step(self, action):
+        # gymnasium-robotics returns the reward as a numpy float32 scalar, which
+        # Stable-Baselines3's env checker refuses ("must be a float"); a Python float
+        # has the same value and satisfies both checkers.
+        obs, reward, terminated, truncated, info = super().step(action)
+        return obs, float(reward), terminated, truncated, info
+
     def compute_reward(self, achieved_goal, goal, info):
         return self._is_success(achieved_goal, goal) - 1.0
 

@@ -197,7 +197,7 @@ class Trainer:
             episodes,
             seed_base,
             self.coarse,
-            "coarse_goal",
+            info_goal_key=ProtogeWrapper.COARSE_GOAL,
         )
 
     def run(self, progress: Callable[[Trainer, dict], None] | None = None) -> dict[str, Any]:
