@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
 RELABEL_STRATEGIES = ("future", "futureactual")
+_DEVICE = re.compile(r"^(cpu|cuda(:\d+)?)$")
 PRESETS = ("paper", "cpu")
 
 
@@ -96,6 +98,8 @@ class TrainConfig:
 
         goal_space(self.env, self.goal)  # raises on unknown env/space names
         relabel_mix(self.relabel)
+        if not _DEVICE.match(self.device):
+            raise ValueError(f"device must be cpu, cuda or cuda:N, got {self.device!r}")
         if self.amp not in ("none", "bf16"):
             raise ValueError(f"amp must be 'none' or 'bf16', got {self.amp!r}")
         for name in (

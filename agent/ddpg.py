@@ -39,6 +39,10 @@ class DDPG:
     ):
         self.cfg = cfg
         self.device = torch.device(cfg.device)
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise ValueError(
+                f"device {cfg.device!r}: torch.cuda.is_available() is False (a CPU build of torch?)"
+            )
         self.actor = actor.to(self.device)
         self.critic = critic.to(self.device)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)

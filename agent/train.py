@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from agent import checkpoint as ckpt
+from agent import rundir
 from agent.config import TrainConfig
 from agent.ddpg import DDPG, build_nets
 from agent.envs import EPISODE_STEPS, ProtogeWrapper, make_env
@@ -35,6 +36,10 @@ from agent.relabel import SOURCE_NAMES, goal_sources, reached_by_source, sample_
 from agent.replay import EpisodeBuffer
 
 EVAL_SEED_BASE = 1_000_003
+
+
+class Cancelled(Exception):
+    """The run was asked to stop (SIGTERM); its last checkpoint stays, `--resume` goes on."""
 
 
 class TrainingError(RuntimeError):
@@ -201,29 +206,46 @@ class Trainer:
         )
 
     def run(self, progress: Callable[[Trainer, dict], None] | None = None) -> dict[str, Any]:
+        """Train to `cfg.episodes`; progress.json ends as done, failed (with the error) or cancelled.
+
+        A cancel is SIGTERM, which the CLI turns into `Cancelled`; SIGKILL leaves
+        "running" behind, which readers see through: the recorded pid and start
+        time no longer name a live process (`agent.rundir.owner_alive`).
+        """
         cfg = self.cfg
         self.run_dir.mkdir(parents=True, exist_ok=True)
         ckpt.remove_stale_temps(self.run_dir)
         if self.episodes == 0:  # a fresh start: drop lines a killed earlier attempt left
-            truncate_metrics(self.run_dir / "metrics.jsonl", 0)
-        ckpt.atomic_write_json(self.run_dir / "config.json", cfg.to_json())
+            truncate_metrics(self.run_dir / rundir.METRICS, 0)
+        ckpt.atomic_write_json(self.run_dir / rundir.CONFIG, cfg.to_json())
         last: dict[str, Any] = {}
         acc: list[dict[str, torch.Tensor]] = []
         updates_at_eval, steps_at_eval, wall_at_eval = self.agent.updates, self.env_steps, self.wall
-        self._write_progress("running")
-        while self.episodes < cfg.episodes:
-            t0 = time.perf_counter()
-            self.collect_episodes(acc)
-            self.wall += time.perf_counter() - t0
-            due = self.episodes // cfg.eval_every > (self.episodes - cfg.n_envs) // cfg.eval_every
-            if due or self.episodes >= cfg.episodes:
-                last = self._evaluate_and_save(acc, updates_at_eval, steps_at_eval, wall_at_eval)
-                acc = []
-                updates_at_eval, steps_at_eval, wall_at_eval = self.agent.updates, self.env_steps, self.wall
-            if progress is not None:
-                progress(self, last)
-            self._write_progress("running", last)
-        self._write_progress("done", last)
+        self._write_progress(rundir.RUNNING)
+        try:
+            while self.episodes < cfg.episodes:
+                t0 = time.perf_counter()
+                self.collect_episodes(acc)
+                self.wall += time.perf_counter() - t0
+                due = self.episodes // cfg.eval_every > (self.episodes - cfg.n_envs) // cfg.eval_every
+                if due or self.episodes >= cfg.episodes:
+                    last = self._evaluate_and_save(acc, updates_at_eval, steps_at_eval, wall_at_eval)
+                    acc = []
+                    updates_at_eval, steps_at_eval, wall_at_eval = (
+                        self.agent.updates,
+                        self.env_steps,
+                        self.wall,
+                    )
+                if progress is not None:
+                    progress(self, last)
+                self._write_progress(rundir.RUNNING, last)
+        except Cancelled:
+            self._write_progress(rundir.CANCELLED, last)
+            raise
+        except BaseException as e:
+            self._write_progress(rundir.FAILED, last, error=f"{type(e).__name__}: {e}")
+            raise
+        self._write_progress(rundir.DONE, last)
         return last
 
     def _evaluate_and_save(self, acc, updates0: int, steps0: int, wall0: float) -> dict[str, Any]:
@@ -262,26 +284,26 @@ class Trainer:
         }
         self.reached[:] = 0
         self.wall += eval_s
-        with open(self.run_dir / "metrics.jsonl", "a") as f:
+        with open(self.run_dir / rundir.METRICS, "a") as f:
             f.write(json.dumps(line) + "\n")
             f.flush()
             os.fsync(f.fileno())
         self.save()
         return line
 
-    def _write_progress(self, status: str, last: dict | None = None) -> None:
+    def _write_progress(self, status: str, last: dict | None = None, error: str | None = None) -> None:
+        fields = {
+            "episodes": self.episodes,
+            "total_episodes": self.cfg.episodes,
+            "env_steps": self.env_steps,
+            "updates": self.agent.updates,
+            "wall_s": round(self.wall, 2),
+            "test_success": (last or {}).get("test_success"),
+        }
+        if error is not None:
+            fields["error"] = error[:2000]
         ckpt.atomic_write_json(
-            self.run_dir / "progress.json",
-            {
-                "status": status,
-                "episodes": self.episodes,
-                "total_episodes": self.cfg.episodes,
-                "env_steps": self.env_steps,
-                "updates": self.agent.updates,
-                "wall_s": round(self.wall, 2),
-                "test_success": (last or {}).get("test_success"),
-                "pid": os.getpid(),
-            },
+            self.run_dir / rundir.PROGRESS, rundir.progress_record(status, os.getpid(), **fields)
         )
 
     # -- state --------------------------------------------------------------
@@ -363,7 +385,7 @@ class Trainer:
             self.collect_rng.bit_generator.state = c["collect_rng"]
         for e, s in zip(self.envs, c["env_rngs"], strict=True):
             e.env.unwrapped.np_random.bit_generator.state = s
-        truncate_metrics(self.run_dir / "metrics.jsonl", self.episodes)
+        truncate_metrics(self.run_dir / rundir.METRICS, self.episodes)
 
 
 def optimizer_arrays(prefix: str, opt: torch.optim.Optimizer) -> dict[str, np.ndarray]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -56,7 +57,10 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from agent.train import Trainer, resume_config
+    from agent.train import Cancelled, Trainer, resume_config
+
+    if args.resume is not None and args.init is not None:
+        raise ValueError("--resume continues a run as it was; --init applies only to a new run")
 
     overrides = {f.name: getattr(args, f.name) for f in OVERRIDABLE if getattr(args, f.name) is not None}
     if args.resume is not None:
@@ -113,8 +117,15 @@ def _train(args: argparse.Namespace) -> int:
                     steps=t.env_steps,
                 )
 
+    def cancel(signum: int, frame: object) -> None:
+        raise Cancelled(f"signal {signum}")
+
+    signal.signal(signal.SIGTERM, cancel)  # the lab's Cancel; progress.json then says "cancelled"
     try:
         last = trainer.run(progress)
+    except Cancelled:
+        print(f"cancelled: {run_dir} (continue it with --resume {run_dir})", file=sys.stderr)
+        return 143
     finally:
         if bar is not None:
             bar.close()
@@ -216,10 +227,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     from agent.checkpoint import CheckpointError
+    from agent.train import TrainingError
 
     try:
         return {"train": _train, "eval": _eval, "plot": _plot, "sweep": _sweep, "lab": _lab}[args.cmd](args)
-    except (CheckpointError, ValueError) as e:
+    except (CheckpointError, ValueError, TrainingError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except OSError as e:  # disk full, read-only or missing directories

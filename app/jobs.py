@@ -1,32 +1,43 @@
 """Background training and transfer jobs: child processes that own a run directory.
 
 The lab only starts, lists and cancels them; everything it shows is read back from
-the run directory (`progress.json`, `metrics.jsonl`, `job.log`), so jobs outlive a
-browser refresh and a server restart shows past runs.
+the run directory (`agent.rundir`), so jobs outlive a browser refresh and a server
+restart shows past runs. The runs directory is untrusted input: only regular files
+are read, with size caps and without blocking; a run whose files are odd is listed
+as "unreadable (why)" and never breaks the list for the others. One index, shared by
+every tab, rereads a run only when one of its files changed.
+
+Cancel signals only a process this lab started (its own child handle) or one whose
+pid *and* start time match what the trainer recorded, so a stale `progress.json`
+whose pid was reused can never make the lab signal a stranger.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import signal
+import stat
 import subprocess
-import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from threading import Lock
 
+from agent import rundir
 from agent.checkpoint import CheckpointError, atomic_write_json, read_meta, resolve_checkpoint
-from agent.config import PRESETS, RELABEL_STRATEGIES
-from agent.goals import ENVS, goal_space
+from agent.config import preset
+from app.paths import REPO
+from app.train_process import train_command
 
 MAX_EPISODES = 100_000
+DEFAULT_AGENT = "push-objgrip-futureactual"
+INDEX_TTL_S = 0.5  # tabs asking within this share one scan
+LOG_TAIL_BYTES = 1500
 
 
 @dataclass(frozen=True, kw_only=True)
 class JobSpec:
-    """What the browser may ask for; validated before anything starts."""
+    """What the browser may ask for; `validate` defers to `TrainConfig`'s own checks."""
 
     env: str = "push"
     goal: str = "objgrip"
@@ -39,73 +50,39 @@ class JobSpec:
     extra_args: tuple[str, ...] = field(default=())
 
     def validate(self) -> None:
-        if self.env not in ENVS:
-            raise ValueError(f"unknown env {self.env!r}; valid: {', '.join(ENVS)}")
-        goal_space(self.env, self.goal)
-        if self.relabel not in RELABEL_STRATEGIES:
-            raise ValueError(f"unknown relabel strategy {self.relabel!r}")
-        if self.preset not in PRESETS:
-            raise ValueError(f"unknown preset {self.preset!r}")
         if not isinstance(self.episodes, int) or not 1 <= self.episodes <= MAX_EPISODES:
             raise ValueError(f"episodes must be an integer in [1, {MAX_EPISODES}]")
         if not isinstance(self.seed, int) or not 0 <= self.seed < 2**31:
             raise ValueError("seed must be an integer in [0, 2^31)")
+        # The preset builds the run's TrainConfig, whose checks name every bad field.
+        preset(
+            self.preset,
+            self.env,
+            goal=self.goal,
+            relabel=self.relabel,
+            seed=self.seed,
+            episodes=self.episodes,
+        )
 
 
 @dataclass
 class JobInfo:
     name: str
     path: Path
-    status: str  # running, done, failed, cancelled, stopped
+    status: str  # running, done, failed, cancelled, stopped, "unreadable (why)"
     config: dict
     progress: dict
     metrics: list[dict]
     error: str = ""
+    owner: str | None = None
 
     @property
     def fraction(self) -> float:
         total = self.progress.get("total_episodes") or self.config.get("episodes") or 1
-        return min(1.0, float(self.progress.get("episodes", 0)) / float(total))
-
-
-def _read_json(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}
-
-
-def _read_metrics(path: Path) -> list[dict]:
-    out = []
-    try:
-        for line in path.read_text().splitlines():
-            try:
-                out.append(json.loads(line))
-            except ValueError:
-                continue  # a line being written right now
-    except OSError:
-        pass
-    return out
-
-
-def _tail(path: Path, n: int = 1500) -> str:
-    try:
-        data = path.read_bytes()[-n:]
-    except OSError:
-        return ""
-    return data.decode("utf-8", "replace")
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except (OSError, ValueError):
-        return False
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().split()[2]
-        return state != "Z"
-    except OSError:
-        return True
+        try:
+            return min(1.0, max(0.0, float(self.progress.get("episodes", 0)) / float(total)))
+        except (TypeError, ValueError, ZeroDivisionError):
+            return 0.0
 
 
 def safe_child(root: Path, name: str) -> Path:
@@ -117,38 +94,6 @@ def safe_child(root: Path, name: str) -> Path:
     if path.parent != root:
         raise ValueError(f"{name!r} resolves outside {root}")
     return path
-
-
-def train_command(
-    env: str, goal: str, relabel: str, seed: int, preset: str, episodes: int, extra: list[str]
-) -> list[str]:
-    """The `protoge train` child process every job and sweep run is."""
-    return [
-        sys.executable,
-        "-m",
-        "app.cli",
-        "train",
-        "--env",
-        env,
-        "--goal",
-        goal,
-        "--relabel",
-        relabel,
-        "--seed",
-        str(seed),
-        "--preset",
-        preset,
-        "--episodes",
-        str(episodes),
-        "--no-progress",
-        *extra,
-    ]
-
-
-def resume_command(run_dir: Path, episodes: int | None = None) -> list[str]:
-    """The `protoge train --resume` child that continues a stopped run, optionally to a new budget."""
-    budget = [] if episodes is None else ["--episodes", str(episodes)]
-    return [sys.executable, "-m", "app.cli", "train", "--resume", str(run_dir), *budget, "--no-progress"]
 
 
 class Agents:
@@ -172,6 +117,19 @@ class Agents:
                 out[prefix + d.name] = meta
         return out
 
+    def names(self, env: str) -> list[str]:
+        return [n for n, m in self.list().items() if m.get("env") == env]
+
+    def default_env(self) -> str:
+        meta = self.list().get(DEFAULT_AGENT)
+        return str(meta["env"]) if meta else "push"
+
+    def default_agent(self, env: str) -> str | None:
+        names = self.names(env)
+        if DEFAULT_AGENT in names:
+            return DEFAULT_AGENT
+        return names[0] if names else None
+
     def path(self, name: str) -> Path:
         if name.startswith("runs/"):
             return safe_child(self.runs_dir, name[len("runs/") :])
@@ -184,131 +142,196 @@ class JobManager:
         self.agents = agents
         self.max_running = max_running
         self.procs: dict[str, subprocess.Popen] = {}
+        # Jobs this server cancelled: a child killed before its SIGTERM handler was set
+        # (while still importing) could not record "cancelled" itself.
         self.cancelled: set[str] = set()
-        self.lock = Lock()
+        self.lock = Lock()  # launches and cancels, one at a time
+        self._index_lock = Lock()
+        self._index: dict[str, tuple[tuple, JobInfo]] = {}
+        self._index_at = -1.0
+        self._jobs: list[JobInfo] = []
 
-    def running(self) -> list[str]:
-        return [j.name for j in self.list() if j.status == "running"]
-
-    def launch(self, spec: JobSpec) -> str:
+    # -- starting and stopping -------------------------------------------------
+    def launch(self, spec: JobSpec, owner: object = None) -> str:
+        """Start a job, or refuse with the reason; the job limit holds under any concurrency."""
         spec.validate()
-        if len(self.running()) >= self.max_running:
-            raise ValueError(f"at most {self.max_running} jobs run at once; cancel one first")
-        cmd = train_command(
-            spec.env,
-            spec.goal,
-            spec.relabel,
-            spec.seed,
-            spec.preset,
-            spec.episodes,
-            ["--threads", "1", *spec.extra_args],
-        )
+        extra = ["--threads", "1", *spec.extra_args]
         kind = "train"
         if spec.init:
             init = self.agents.path(spec.init)
             resolve_checkpoint(init)  # refuse a broken source now, not in the child
-            cmd += ["--init", str(init)]
+            extra += ["--init", str(init)]
             kind = "transfer"
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        try:
-            return self._start(spec, cmd, kind, stamp)
-        except OSError as e:
-            raise ValueError(f"cannot start a job in {self.runs_dir}: {e.strerror or e}") from None
-
-    def _start(self, spec: JobSpec, cmd: list[str], kind: str, stamp: str) -> str:
+        cmd = train_command(spec.env, spec.goal, spec.relabel, spec.seed, spec.preset, spec.episodes, extra)
         with self.lock:
-            self.runs_dir.mkdir(parents=True, exist_ok=True)
-            base = f"{spec.env}-{spec.goal}-{spec.relabel}-s{spec.seed}-{stamp}"
-            name, k = base, 1
-            while (self.runs_dir / name).exists():
-                name, k = f"{base}-{k}", k + 1
-            run = self.runs_dir / name
-            run.mkdir()
-            atomic_write_json(
-                run / "job.json",
-                {
-                    "kind": kind,
-                    "spec": {**spec.__dict__, "extra_args": list(spec.extra_args)},
-                    "cmd": cmd,
-                    "started": time.time(),
-                },
-            )
-            log = open(run / "job.log", "wb")  # noqa: SIM115 - handed to the child
-            env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE"}
+            running = [j.name for j in self.list(fresh=True) if j.status == "running"]
+            if len(running) >= self.max_running:
+                raise ValueError(
+                    f"at most {self.max_running} jobs run at once ({', '.join(running)}); "
+                    "cancel one or wait for it to finish"
+                )
+            try:
+                name = self._start(spec, cmd, kind, None if owner is None else str(owner))
+            except OSError as e:
+                raise ValueError(f"cannot start a job in {self.runs_dir}: {e.strerror or e}") from None
+        self._index_at = -1.0  # show it at once
+        return name
+
+    def _start(self, spec: JobSpec, cmd: list[str], kind: str, owner: str | None) -> str:
+        self.runs_dir.mkdir(parents=True, exist_ok=True)
+        base = f"{spec.env}-{spec.goal}-{spec.relabel}-s{spec.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
+        name, k = base, 1
+        while (self.runs_dir / name).exists():
+            name, k = f"{base}-{k}", k + 1
+        run = self.runs_dir / name
+        run.mkdir()
+        atomic_write_json(
+            run / rundir.JOB,
+            {
+                "kind": kind,
+                "spec": {**asdict(spec), "extra_args": list(spec.extra_args)},
+                "cmd": cmd,
+                "owner": owner,
+                "started": time.time(),
+            },
+        )
+        with open(run / rundir.LOG, "wb") as log:
             self.procs[name] = subprocess.Popen(
                 [*cmd, "--out", str(run)],
                 stdout=log,
                 stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL,
-                cwd=Path(__file__).resolve().parent.parent,
-                env=env,
+                cwd=REPO,
+                env={**os.environ, "OMP_WAIT_POLICY": "PASSIVE"},
                 start_new_session=True,
             )
-            log.close()
         return name
 
     def cancel(self, name: str) -> None:
         path = safe_child(self.runs_dir, name)
         with self.lock:
             proc = self.procs.get(name)
-            pid = proc.pid if proc else _read_json(path / "progress.json").get("pid")
-            if not pid or not _pid_alive(int(pid)):
-                raise ValueError(f"job {name} is not running")
+            if proc is not None and proc.poll() is None:
+                pid = proc.pid
+            else:
+                try:
+                    progress = rundir.read_json_object(path / rundir.PROGRESS)
+                except rundir.UnreadableFile:
+                    progress = {}
+                if not rundir.owner_alive(progress):
+                    raise ValueError(f"job {name} is not running (its process is gone)")
+                pid = int(progress["pid"])
             self.cancelled.add(name)
-            atomic_write_json(path / "cancelled.json", {"at": time.time()})
             try:  # jobs lead their own process group (start_new_session)
-                os.killpg(int(pid), signal.SIGTERM)
+                os.killpg(pid, signal.SIGTERM)
             except OSError:
-                os.kill(int(pid), signal.SIGTERM)
-            if proc:
+                os.kill(pid, signal.SIGTERM)
+            if proc is not None:
                 try:
                     proc.wait(timeout=10)
                 except subprocess.TimeoutExpired:
                     proc.kill()
-
-    def _status(self, name: str, path: Path, progress: dict) -> tuple[str, str]:
-        proc = self.procs.get(name)
-        if proc is not None and proc.poll() is None:
-            return "running", ""
-        if (
-            proc is None
-            and progress.get("status") == "running"
-            and _pid_alive(int(progress.get("pid", 0) or 0))
-        ):
-            return "running", ""  # started by an earlier server that has since restarted
-        if (path / "cancelled.json").exists():
-            return "cancelled", ""
-        if progress.get("status") == "done":
-            return "done", ""
-        code = proc.returncode if proc is not None else None
-        log = _tail(path / "job.log")
-        if (code not in (None, 0)) or "Traceback" in log or "error:" in log:
-            lines = [ln for ln in log.strip().splitlines() if ln.strip()]
-            return "failed", "\n".join(lines[-6:])
-        return ("stopped" if (path / "progress.json").exists() else "failed"), ""
-
-    def list(self) -> list[JobInfo]:
-        if not self.runs_dir.is_dir():
-            return []
-        jobs = []
-        for d in sorted(self.runs_dir.iterdir()):
-            if not d.is_dir() or not ((d / "config.json").exists() or (d / "job.json").exists()):
-                continue
-            progress = _read_json(d / "progress.json")
-            status, error = self._status(d.name, d, progress)
-            jobs.append(
-                JobInfo(
-                    d.name,
-                    d,
-                    status,
-                    _read_json(d / "config.json"),
-                    progress,
-                    _read_metrics(d / "metrics.jsonl"),
-                    error,
-                )
-            )
-        return jobs
+        self._index_at = -1.0
 
     def shutdown(self) -> None:
         """Jobs keep running when the server stops; only forget the handles."""
         self.procs.clear()
+
+    # -- the shared index --------------------------------------------------------
+    def running(self) -> list[str]:
+        return [j.name for j in self.list() if j.status == "running"]
+
+    def list(self, fresh: bool = False) -> list[JobInfo]:
+        """Every run, oldest first; at most one scan per INDEX_TTL_S for all callers."""
+        with self._index_lock:
+            now = time.monotonic()
+            if fresh or now - self._index_at >= INDEX_TTL_S:
+                self._jobs = self._scan()
+                self._index_at = now
+            return list(self._jobs)
+
+    def _scan(self) -> list[JobInfo]:
+        try:
+            entries = sorted(os.scandir(self.runs_dir), key=lambda e: e.name)
+        except OSError:
+            return []
+        jobs, seen = [], set()
+        for entry in entries:
+            if not entry.is_dir(follow_symlinks=False):
+                continue  # symlinked run dirs may point anywhere: not listed
+            path = Path(entry.path)
+            key = _files_key(path)
+            if not (key[0] or key[1]):  # neither config.json nor job.json: not a run
+                continue
+            seen.add(entry.name)
+            cached = self._index.get(entry.name)
+            info = cached[1] if cached and cached[0] == key else _read_job(entry.name, path)
+            self._index[entry.name] = (key, info)
+            jobs.append(self._with_status(info))
+        for gone in set(self._index) - seen:
+            del self._index[gone]
+        return jobs
+
+    def _with_status(self, info: JobInfo) -> JobInfo:
+        """Status from the files plus whether the recorded process still runs."""
+        if info.status.startswith("unreadable"):
+            return info
+        proc = self.procs.get(info.name)
+        recorded = info.progress.get("status")
+        if (proc is not None and proc.poll() is None) or (
+            proc is None and recorded == rundir.RUNNING and rundir.owner_alive(info.progress)
+        ):
+            return _replace(info, "running")
+        if recorded in (rundir.DONE, rundir.CANCELLED):
+            return _replace(info, recorded)
+        if info.name in self.cancelled:
+            return _replace(info, rundir.CANCELLED)
+        if recorded == rundir.FAILED:
+            return _replace(info, "failed", str(info.progress.get("error", "")) or _tail(info.path))
+        code = proc.returncode if proc is not None else None
+        if code not in (None, 0):
+            return _replace(info, "failed", _tail(info.path))
+        # Killed (SIGKILL, power loss) before it could say so, or never started.
+        return _replace(
+            info, "stopped" if info.progress else "failed", "" if info.progress else _tail(info.path)
+        )
+
+
+_WATCHED = (rundir.CONFIG, rundir.JOB, rundir.PROGRESS, rundir.METRICS, rundir.LOG)
+
+
+def _files_key(path: Path) -> tuple:
+    """(mtime, size, type) of each watched file; a change in any means "read again"."""
+    key = []
+    for name in _WATCHED:
+        try:
+            st = os.lstat(path / name)
+            key.append((st.st_mtime_ns, st.st_size, stat.S_IFMT(st.st_mode)))
+        except OSError:
+            key.append(None)
+    return tuple(key)
+
+
+def _read_job(name: str, path: Path) -> JobInfo:
+    try:
+        config = rundir.read_json_object(path / rundir.CONFIG)
+        job = rundir.read_json_object(path / rundir.JOB)
+        progress = rundir.read_json_object(path / rundir.PROGRESS)
+        metrics = rundir.read_metrics(path / rundir.METRICS)
+    except rundir.UnreadableFile as e:
+        return JobInfo(name, path, f"unreadable ({e})", {}, {}, [])
+    owner = job.get("owner")
+    return JobInfo(name, path, "", config, progress, metrics, owner=owner if isinstance(owner, str) else None)
+
+
+def _replace(info: JobInfo, status: str, error: str = "") -> JobInfo:
+    return JobInfo(info.name, info.path, status, info.config, info.progress, info.metrics, error, info.owner)
+
+
+def _tail(path: Path) -> str:
+    try:
+        data = rundir.read_regular(path / rundir.LOG, LOG_TAIL_BYTES, tail=True)
+    except (OSError, rundir.UnreadableFile):
+        return ""
+    lines = [ln for ln in data.decode("utf-8", "replace").strip().splitlines() if ln.strip()]
+    return "\n".join(lines[-6:])

@@ -26,10 +26,10 @@ from pathlib import Path
 from typing import Any
 
 from agent.config import TrainConfig, preset
-from app.jobs import resume_command, train_command
+from app.paths import REPO
+from app.train_process import resume_command, train_command
 
 AXES = ("env", "goal", "relabel", "seed", "preset", "episodes", "init")
-REPO = Path(__file__).resolve().parent.parent
 
 
 @dataclass(frozen=True)

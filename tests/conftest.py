@@ -1,16 +1,15 @@
 """Shared fixtures: a tiny trained checkpoint and a headless lab."""
 
 import time
-from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
 
 from agent.config import cpu
 from agent.train import Trainer
+from app.paths import REPO  # noqa: F401  (tests import it from here)
 from bench.soak import free_port  # noqa: F401  (one definition; the tests import it from here)
 
-REPO = Path(__file__).resolve().parent.parent
 #: `protoge train` flags for a run that finishes in seconds (jobs, sweeps, fault tests).
 TINY_ARGS = (
     "--hidden",

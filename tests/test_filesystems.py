@@ -12,7 +12,7 @@ import pytest
 
 from agent.checkpoint import read_tensor_dir, resolve_checkpoint
 from agent.policy import load_policy
-from app.jobs import resume_command, train_command
+from app.train_process import resume_command, train_command
 from tests.conftest import REPO, TINY_ARGS
 
 

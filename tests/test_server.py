@@ -5,8 +5,11 @@ import json
 import numpy as np
 import pytest
 
-from app.jobs import JobSpec, safe_child, train_command
-from app.server import Lab, Session
+from app import commands as cmd
+from app.jobs import JobSpec, safe_child
+from app.server import Lab
+from app.session import Session
+from app.train_process import train_command
 from tests.conftest import TINY_ARGS, HeadlessClient, free_port, wait_for
 
 TINY = TINY_ARGS
@@ -20,7 +23,7 @@ def lab(tmp_path, tiny_checkpoints):
 
 
 def session(lab) -> Session:
-    s = Session(lab, HeadlessClient(lab.server))
+    s = lab.new_session(HeadlessClient(lab.server))
     s.wait_idle()
     return s
 
@@ -42,23 +45,23 @@ def test_session_starts_on_the_default_agent(lab):
 def test_set_goal_roll_out_and_refuse_bad_goals(lab):
     s = session(lab)
     try:
-        s.enqueue("set_goal", np.array([1.3, 0.75, s.sim.low[2]]))
+        s.enqueue(cmd.SetGoal(np.array([1.3, 0.75, s.sim.low[2]])))
         s.wait_idle()
         np.testing.assert_allclose(s.sim.goal, [1.3, 0.75, s.sim.low[2]])
         np.testing.assert_allclose(s.markers.goal.position, s.sim.goal)
         np.testing.assert_allclose(s.markers.ghost.position, s.sim.goal + [0, 0, 0.05])
-        s.enqueue("set_goal", np.array([3.0, 0.75, s.sim.low[2]]))  # off the table
+        s.enqueue(cmd.SetGoal(np.array([3.0, 0.75, s.sim.low[2]])))  # off the table
         s.wait_idle()
         assert "Refused" in s.message.content and "outside" in s.message.content
         np.testing.assert_allclose(s.sim.goal, [1.3, 0.75, s.sim.low[2]])  # the old goal stays
-        s.speed.value = 4.0
-        s.enqueue("play")
+        s.enqueue(cmd.SetSpeed(4.0))
+        s.enqueue(cmd.Play())
         s.wait_idle()
         assert s.rollout is not None and s.rollout.poses.shape[0] == 51
         assert wait_for(lambda: "Final:" in s.result.content, timeout=30)
         final = "success" if s.rollout.final_success else "failure"
         assert final in s.result.content
-        s.enqueue("reset", 42)
+        s.enqueue(cmd.Reset(42))
         s.wait_idle()
         assert s.sim.seed == 42 and s.rollout is None
     finally:
@@ -76,7 +79,8 @@ def test_scene_click_sets_a_goal_on_the_table(lab):
         s.wait_idle()
         np.testing.assert_allclose(s.sim.goal, [1.3, 0.75, z])
         s._on_scene_click(SimpleNamespace(ray_origin=(1.3, 0.75, 2.0), ray_direction=(0.0, 0.0, 1.0)))
-        assert "Refused" in s.message.content
+        s.wait_idle()
+        assert "Refused" in s.message.content and "sky" in s.message.content
     finally:
         s.close()
 
@@ -84,8 +88,8 @@ def test_scene_click_sets_a_goal_on_the_table(lab):
 def test_two_sessions_do_not_share_goals(lab):
     a, b = session(lab), session(lab)
     try:
-        a.enqueue("set_goal", np.array([1.25, 0.7, a.sim.low[2]]))
-        b.enqueue("set_goal", np.array([1.45, 0.85, b.sim.low[2]]))
+        a.enqueue(cmd.SetGoal(np.array([1.25, 0.7, a.sim.low[2]])))
+        b.enqueue(cmd.SetGoal(np.array([1.45, 0.85, b.sim.low[2]])))
         a.wait_idle()
         b.wait_idle()
         assert a.sim is not b.sim
@@ -94,13 +98,13 @@ def test_two_sessions_do_not_share_goals(lab):
     finally:
         a.close()
         b.close()
-    assert wait_for(lambda: not a.worker.is_alive() and not a.player.is_alive(), 5)  # nothing leaks
+    assert wait_for(lambda: not a.worker.is_alive(), 5)  # nothing leaks
 
 
 def test_switching_env_to_pushandreach_shows_both_targets(lab):
     s = session(lab)
     try:
-        s.enqueue("load_env", "pushandreach", None)
+        s.enqueue(cmd.LoadEnv("pushandreach"))
         s.wait_idle()
         assert s.sim.coarse.dim == 6 and s.policy is not None and s.policy.space.name == "all"
         assert s.markers.goal2.visible and s.markers.readout.visible
@@ -113,7 +117,7 @@ def test_jobs_run_list_and_cancel(lab):
     assert wait_for(lambda: lab.jobs.list()[0].status == "done", timeout=120), lab.jobs.list()[0]
     job = lab.jobs.list()[0]
     assert job.name == name and job.metrics and job.fraction == 1.0
-    assert f"runs/{name}" in lab.agent_names("reach")  # a finished job's agent is playable
+    assert f"runs/{name}" in lab.agents.names("reach")  # a finished job's agent is playable
 
     long = lab.jobs.launch(JobSpec(env="reach", goal="grip", episodes=5000, extra_args=TINY))
     assert wait_for(lambda: any(j.name == long and j.status == "running" for j in lab.jobs.list()), 30)
@@ -259,7 +263,7 @@ def test_server_restart_shows_past_and_running_jobs(tmp_path, tiny_checkpoints):
     try:
         status = {j.name: j.status for j in second.jobs.list()}
         assert status == {done: "done", running: "running"}
-        assert f"runs/{done}" in second.agent_names("reach")
+        assert f"runs/{done}" in second.agents.names("reach")
         second.jobs.cancel(running)  # a job from the previous server can still be cancelled
         assert wait_for(lambda: {j.name: j.status for j in second.jobs.list()}[running] == "cancelled", 30)
     finally:
@@ -268,12 +272,12 @@ def test_server_restart_shows_past_and_running_jobs(tmp_path, tiny_checkpoints):
 
 def test_closing_a_tab_mid_rollout_leaks_nothing(lab):
     s = session(lab)
-    s.speed.value = 0.1  # slow playback, so the tab closes while it plays
-    s.enqueue("play")
+    s.enqueue(cmd.SetSpeed(0.1))  # slow playback, so the tab closes while it plays
+    s.enqueue(cmd.Play())
     s.wait_idle()
-    assert s.playing
+    assert s.playback.playing
     s.close()
-    assert wait_for(lambda: not s.worker.is_alive() and not s.player.is_alive(), 5)
+    assert wait_for(lambda: not s.worker.is_alive(), 5)
     assert s.sim is None
     t = session(lab)  # the server keeps serving new tabs
     try:
@@ -292,15 +296,15 @@ def test_a_corrupt_agent_is_refused_and_the_tab_keeps_working(lab, tiny_checkpoi
     shutil.copytree(resolve_checkpoint(tiny_checkpoints / "push-objgrip-futureactual"), broken)
     weights = broken / "weights.safetensors"
     weights.write_bytes(weights.read_bytes()[:100])  # truncated; meta.json still reads fine
-    assert "runs/broken" in lab.agent_names("push")  # listed: only loading reveals the damage
+    assert "runs/broken" in lab.agents.names("push")  # listed: only loading reveals the damage
     s = session(lab)
     try:
-        s.enqueue("load_agent", "runs/broken")
+        s.enqueue(cmd.LoadAgent("runs/broken"))
         s.wait_idle()
         assert "Refused" in s.message.content and "broken" in s.message.content
-        s.enqueue("load_agent", "push-objgrip-futureactual")
-        s.enqueue("random_goal")
-        s.enqueue("play")
+        s.enqueue(cmd.LoadAgent("push-objgrip-futureactual"))
+        s.enqueue(cmd.RandomGoal())
+        s.enqueue(cmd.Play())
         s.wait_idle()
         assert s.rollout is not None and len(s.rollout.success) == 51
     finally:

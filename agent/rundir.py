@@ -1,0 +1,130 @@
+"""A run directory's small files: their names, the progress record, and reading them safely.
+
+The trainer writes `progress.json` (status, counters, its pid and that process's start
+time); anything that shows runs (the lab, `protoge sweep`) reads it back. A run
+directory is input that anyone with access to the runs dir may have written, so
+readers take only regular files, read at most a few MB without blocking (a FIFO named
+`progress.json` must not freeze a reader) and report what is wrong instead of raising.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+from pathlib import Path
+from typing import Any
+
+CONFIG = "config.json"
+METRICS = "metrics.jsonl"
+PROGRESS = "progress.json"
+CHECKPOINT = "checkpoint"
+RESUME = "resume"
+JOB = "job.json"
+LOG = "job.log"
+
+#: Terminal statuses the trainer records itself.
+DONE, FAILED, CANCELLED, RUNNING = "done", "failed", "cancelled", "running"
+MAX_JSON_BYTES = 1 << 20
+MAX_METRICS_BYTES = 8 << 20
+
+
+class UnreadableFile(ValueError):
+    """A run file that is not a regular file, too big, or not what it should be."""
+
+
+def process_start_ticks(pid: int) -> int | None:
+    """When process `pid` started (clock ticks since boot), or None if there is none.
+
+    A pid alone names a process only while it lives; once reused it names another.
+    The pair (pid, start time) names one process for good, so a stale record can
+    never make a reader signal a stranger.
+    """
+    try:
+        text = Path(f"/proc/{int(pid)}/stat").read_text()
+    except (OSError, ValueError):
+        return None
+    fields = text[text.rfind(")") + 2 :].split()  # the name in (...) may hold spaces
+    if fields[0] == "Z":
+        return None  # a zombie has finished
+    return int(fields[19])
+
+
+def read_regular(path: Path, limit: int, tail: bool = False) -> bytes:
+    """The bytes of a regular file (the last `limit` with `tail`), never blocking.
+
+    Raises FileNotFoundError when absent and UnreadableFile for anything else odd.
+    """
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOFOLLOW)
+    except OSError as e:
+        if e.errno == 2:
+            raise FileNotFoundError(path) from None
+        raise UnreadableFile(f"{path.name}: {e.strerror}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise UnreadableFile(f"{path.name}: not a regular file")
+        if st.st_size > limit and not tail:
+            raise UnreadableFile(f"{path.name}: {st.st_size} bytes, more than {limit}")
+        if tail and st.st_size > limit:
+            os.lseek(fd, st.st_size - limit, os.SEEK_SET)
+        chunks, left = [], limit
+        while left > 0:
+            b = os.read(fd, min(left, 1 << 16))
+            if not b:
+                break
+            chunks.append(b)
+            left -= len(b)
+        return b"".join(chunks)
+    finally:
+        os.close(fd)
+
+
+def read_json_object(path: Path) -> dict[str, Any]:
+    """A JSON object file; {} when absent, UnreadableFile when it is anything else."""
+    try:
+        data = read_regular(path, MAX_JSON_BYTES)
+    except FileNotFoundError:
+        return {}
+    try:
+        value = json.loads(data)
+    except (ValueError, UnicodeDecodeError):
+        raise UnreadableFile(f"{path.name}: not JSON (being written, or damaged)") from None
+    if not isinstance(value, dict):
+        raise UnreadableFile(f"{path.name}: a JSON {type(value).__name__}, not an object")
+    return value
+
+
+def read_metrics(path: Path) -> list[dict[str, Any]]:
+    """Evaluation lines (objects with numeric `episodes` and `test_success`); others skipped."""
+    try:
+        data = read_regular(path, MAX_METRICS_BYTES, tail=True)
+    except FileNotFoundError:
+        return []
+    out = []
+    for line in data.decode("utf-8", "replace").splitlines():
+        try:
+            m = json.loads(line)
+        except ValueError:
+            continue  # the line being written right now, or the cut first line of a tail
+        if (
+            isinstance(m, dict)
+            and isinstance(m.get("episodes"), int | float)
+            and isinstance(m.get("test_success"), int | float)
+        ):
+            out.append(m)
+    return out
+
+
+def progress_record(status: str, pid: int, **fields: Any) -> dict[str, Any]:
+    """What `progress.json` holds: the status, the writer's identity, the counters."""
+    return {"status": status, **fields, "pid": pid, "pid_start": process_start_ticks(pid)}
+
+
+def owner_alive(progress: dict[str, Any]) -> bool:
+    """Whether the process that wrote `progress` is still that process."""
+    pid, start = progress.get("pid"), progress.get("pid_start")
+    if not isinstance(pid, int) or isinstance(pid, bool) or pid <= 0 or not isinstance(start, int):
+        return False  # records without a start time cannot be trusted to name a process
+    return process_start_ticks(pid) == start

@@ -1,0 +1,195 @@
+"""The shared job list as one tab sees it: launch, progress, live curves, cancel.
+
+Every tab reads the same change-driven index of the runs directory (`JobManager.list`),
+so a tab costs nothing per run when nothing changed. Names, statuses and log tails
+come from files anyone can write, so they are escaped before they reach markdown.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable
+
+import numpy as np
+import viser
+import viser.uplot as uplot
+
+from agent.checkpoint import CheckpointError
+from agent.config import PRESETS, RELABEL_STRATEGIES
+from agent.goals import ENVS, space_names
+from app.jobs import MAX_EPISODES, Agents, JobManager, JobSpec
+from app.markdown import code_block, escape
+from app.widgets import choice, on_user_update, whole_number
+
+log = logging.getLogger("protoge.lab")
+CURVE_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd")
+
+
+def goal_options(env: str) -> list[str]:
+    """The goal spaces a job may ask for, with the paper's epsilon for `obj-<eps>`."""
+    return [s.replace("obj-<eps>", "obj-0.03") for s in space_names(env)]
+
+
+class JobsPanel:
+    def __init__(
+        self,
+        client: viser.ClientHandle,
+        jobs: JobManager,
+        agents: Agents,
+        message: Callable[[str], None],
+        on_new_agents: Callable[[], None],
+        can_run_jobs: bool = True,
+    ):
+        self.client = client
+        self.jobs = jobs
+        self.agents = agents
+        self.message = message
+        self.on_new_agents = on_new_agents
+        self.can_run_jobs = can_run_jobs
+        self._done: set[str] = set()
+        self._last_key: object = None
+        self.closed = threading.Event()
+        gui = client.gui
+        with gui.add_folder("Jobs", expand_by_default=False):
+            if not can_run_jobs:
+                gui.add_markdown("This lab is read-only: jobs are started and stopped by its operator.")
+            self.kind = gui.add_dropdown("Kind", options=["train", "transfer"], initial_value="train")
+            self.env = gui.add_dropdown("Job env", options=list(ENVS), initial_value="push")
+            self.goal = gui.add_dropdown("Goal space", options=goal_options("push"), initial_value="objgrip")
+            self.relabel = gui.add_dropdown("Relabel", options=list(reversed(RELABEL_STRATEGIES)))
+            self.preset = gui.add_dropdown("Preset", options=sorted(PRESETS, key=lambda p: p != "cpu"))
+            self.episodes = gui.add_number("Episodes", initial_value=1000, min=1, max=MAX_EPISODES, step=1)
+            self.seed = gui.add_number("Seed", initial_value=0, min=0, max=2**31 - 1, step=1)
+            self.source = gui.add_dropdown("Transfer from", options=["(none)"], visible=False)
+            self.launch = gui.add_button("Launch job", disabled=not can_run_jobs)
+            self.status = gui.add_markdown("No jobs yet.")
+            self.bar = gui.add_progress_bar(0.0, visible=False)
+            self.curve = gui.add_uplot(
+                data=(np.zeros(1), np.zeros(1)),
+                series=(uplot.Series(label="episodes"), uplot.Series(label="(no runs)", stroke="gray")),
+                title="Coarse test success",
+                aspect=1.6,
+                visible=False,
+            )
+            self.cancel_dd = gui.add_dropdown("Running job", options=["(none)"])
+            self.cancel_btn = gui.add_button("Cancel job", disabled=not can_run_jobs)
+        on_user_update(self.env, lambda _: self._env_changed())
+        on_user_update(self.kind, lambda _: self._kind_changed())
+        self.launch.on_click(lambda _: self._launch())
+        self.cancel_btn.on_click(lambda _: self._cancel())
+        self.thread = threading.Thread(target=self._refresh_loop, daemon=True)
+        self.thread.start()
+
+    def _env_changed(self) -> None:
+        names = goal_options(choice(self.env.value, "Job env", ENVS))
+        self.goal.options = names
+        self.goal.value = "objgrip" if "objgrip" in names else names[0]
+
+    def _kind_changed(self) -> None:
+        transfer = self.kind.value == "transfer"
+        self.source.visible = transfer
+        if transfer:
+            self.env.value = "pushandreach"
+            self._env_changed()
+            self.source.options = self.agents.names("push") or ["(none)"]
+
+    def spec(self) -> JobSpec:
+        """The job the widgets describe; ValueError names the first bad value."""
+        init = None
+        if self.kind.value == "transfer":
+            if self.source.value == "(none)":
+                raise ValueError("choose a trained Push agent to transfer from")
+            init = self.source.value
+        return JobSpec(
+            env=self.env.value,
+            goal=self.goal.value,
+            relabel=self.relabel.value,
+            preset=self.preset.value,
+            episodes=whole_number(self.episodes.value, "episodes", 1, MAX_EPISODES),
+            seed=whole_number(self.seed.value, "seed", 0, 2**31 - 1),
+            init=init,
+        )
+
+    def _launch(self) -> None:
+        try:
+            if not self.can_run_jobs:
+                raise ValueError("this lab is read-only: only its operator starts jobs")
+            name = self.jobs.launch(self.spec(), owner=self.client.client_id)
+            self.message(f"Started job **{escape(name)}**")
+        except (ValueError, CheckpointError) as e:
+            self.message(f"**Refused:** {escape(str(e))}")
+        self.refresh()
+
+    def _cancel(self) -> None:
+        name = str(self.cancel_dd.value)
+        try:
+            if not self.can_run_jobs:
+                raise ValueError("this lab is read-only: only its operator stops jobs")
+            self.jobs.cancel(name)
+            self.message(f"Cancelled {escape(name)}")
+        except ValueError as e:
+            self.message(f"**Refused:** {escape(str(e))}")
+        self.refresh()
+
+    def refresh(self) -> None:
+        jobs = self.jobs.list()
+        key = [(j.name, j.status, j.progress.get("episodes"), len(j.metrics)) for j in jobs]
+        if key == self._last_key:
+            return
+        self._last_key = key
+        if not jobs:
+            self.status.content = "No jobs yet."
+            return
+        rows = ["| job | status | episodes | test success |", "|---|---|---|---|"]
+        for j in jobs[-8:]:
+            succ = f"{j.metrics[-1]['test_success']:.2f}" if j.metrics else "-"
+            total = j.progress.get("total_episodes", j.config.get("episodes", "?"))
+            done = j.progress.get("episodes", 0)
+            rows.append(f"| {escape(j.name)} | {escape(j.status)} | {escape(f'{done}/{total}')} | {succ} |")
+        errors = [
+            f"**{escape(j.name)} failed:**\n{code_block(j.error)}"
+            for j in jobs[-8:]
+            if j.status == "failed" and j.error
+        ]
+        self.status.content = "\n".join(rows) + ("\n\n" + "\n\n".join(errors[-2:]) if errors else "")
+        done = {j.name for j in jobs if j.status == "done"}
+        if done - self._done:
+            self.on_new_agents()
+        self._done = done
+        running = [j for j in jobs if j.status == "running"]
+        self.cancel_dd.options = [j.name for j in running] or ["(none)"]
+        shown = running[0] if running else jobs[-1]
+        self.bar.visible = True
+        self.bar.value = 100.0 * shown.fraction
+        self._update_curve([j for j in jobs if j.metrics][-4:])
+
+    def _update_curve(self, jobs: list) -> None:
+        if not jobs:
+            return
+        xs = np.array(sorted({m["episodes"] for j in jobs for m in j.metrics}), dtype=np.float64)
+        ys = []
+        for j in jobs:
+            lookup = {m["episodes"]: m["test_success"] for m in j.metrics}
+            ys.append(np.array([lookup.get(x, np.nan) for x in xs], dtype=np.float64))
+        series = [uplot.Series(label="episodes")] + [
+            uplot.Series(label=j.name[:40], stroke=CURVE_COLORS[i % 4], width=2, spanGaps=True)
+            for i, j in enumerate(jobs)
+        ]
+        with self.client.atomic():  # series and data must change together
+            self.curve.series = tuple(series)
+            self.curve.data = (xs, *ys)
+            self.curve.scales = {"y": uplot.Scale(auto=False, range=(0.0, 1.0))}
+            self.curve.visible = True
+
+    def _refresh_loop(self) -> None:
+        while not self.closed.wait(1.0):
+            try:
+                self.refresh()
+            except Exception:
+                if self.closed.is_set():
+                    return
+                log.exception("job refresh failed")
+
+    def close(self) -> None:
+        self.closed.set()

@@ -1,0 +1,377 @@
+"""One browser tab of the lab: its scene, goal, simulator and rollout playback.
+
+Threading: viser runs GUI callbacks on its own threads. They only validate and put a
+typed command (`app.commands`) on this tab's queue. One worker thread per tab owns
+all of the tab's state (simulator and MjData, policy, rollout, playback clock) and
+is the only thread that reads or writes it; between commands it advances playback.
+So no field is shared between threads, and a slow command never races the player.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import viser
+
+from agent.checkpoint import CheckpointError
+from agent.goals import ENVS, coarse_space_name, goal_space
+from agent.policy import Policy, load_policy
+from app import commands as cmd
+from app.jobs import Agents, JobManager
+from app.jobs_panel import JobsPanel
+from app.playback import FPS, SPEED_RANGE, Playback
+from app.scene_cache import SceneCache
+from app.simulator import GoalError, Rollout, Simulator
+from app.widgets import finite_number, on_user_update, whole_number
+from scenes.markers import GoalMarkers
+from scenes.viser_scene import MujocoScene
+
+log = logging.getLogger("protoge.lab")
+CAMERA = {"position": (2.15, 0.05, 1.05), "look_at": (1.3, 0.75, 0.425)}
+MAX_SEED = 2**31 - 1
+GOAL_LIMIT = 100.0  # metres: anything beyond is a typing error, refused before the range check
+
+
+class Session:
+    """One browser tab. `enqueue` is the only way in from other threads."""
+
+    def __init__(
+        self,
+        client: viser.ClientHandle,
+        scenes: SceneCache,
+        agents: Agents,
+        jobs: JobManager,
+        help_text: str,
+        can_run_jobs: bool = True,
+    ):
+        self.client = client
+        self.scenes = scenes
+        self.agents = agents
+        self.commands: queue.Queue[cmd.Command] = queue.Queue()
+        self.closed = threading.Event()
+        # Owned by the worker thread from here on.
+        self.sim: Simulator | None = None
+        self.policy: Policy | None = None
+        self.agent_name: str | None = None
+        self.rollout: Rollout | None = None
+        self.playback = Playback()
+        self.mj_scene: MujocoScene | None = None
+        self.rng = np.random.default_rng()
+        self._build_gui()
+        self.jobs_panel = JobsPanel(
+            client, jobs, agents, self.show_message, lambda: self.enqueue(cmd.RefreshAgents()), can_run_jobs
+        )
+        with client.gui.add_folder("Help", expand_by_default=False):
+            self.help_md = client.gui.add_markdown(help_text)
+        self.markers = GoalMarkers(client.scene)
+        client.camera.position = CAMERA["position"]
+        client.camera.look_at = CAMERA["look_at"]
+        client.camera.up_direction = (0.0, 0.0, 1.0)
+        client.camera.on_update(self._on_camera)
+        client.scene.on_click()(self._on_scene_click)
+        self.worker = threading.Thread(target=self._work, name=f"tab-{client.client_id}", daemon=True)
+        self.worker.start()
+        env = agents.default_env()
+        self.enqueue(cmd.LoadEnv(env, agents.default_agent(env)))
+
+    # -- GUI: callbacks validate and enqueue ----------------------------------
+    def _build_gui(self) -> None:
+        gui = self.client.gui
+        gui.configure_theme(control_width="large")
+        with gui.add_folder("Agent"):
+            self.env_dd = gui.add_dropdown("Env", options=list(ENVS), initial_value="push")
+            self.agent_dd = gui.add_dropdown("Agent", options=["(none)"])
+            self.space_md = gui.add_markdown("Goal space: -")
+        with gui.add_folder("Goal"):
+            self.message = gui.add_markdown("Click on the table to set a goal.")
+            self.goal_vec = gui.add_vector3("Goal (x, y, z)", initial_value=(1.3, 0.75, 0.42), step=0.01)
+            self.height = gui.add_slider(
+                "Height (PickAndPlace)", min=0.0, max=0.45, step=0.01, initial_value=0.0, visible=False
+            )
+            self.set_goal_btn = gui.add_button("Set goal")
+            self.random_btn = gui.add_button("Random goal")
+            self.seed_num = gui.add_number("Start seed", initial_value=0, min=0, max=MAX_SEED, step=1)
+            self.reset_btn = gui.add_button("Reset start (new seed)")
+        with gui.add_folder("Rollout"):
+            self.play_btn = gui.add_button("Play")
+            self.pause_btn = gui.add_button("Pause")
+            self.step_btn = gui.add_button("Step")
+            self.scrub = gui.add_slider("Step", min=0, max=50, step=1, initial_value=0)
+            self.speed = gui.add_slider(
+                "Speed", min=SPEED_RANGE[0], max=SPEED_RANGE[1], step=0.1, initial_value=1.0
+            )
+            self.result = gui.add_markdown("Result: no rollout yet")
+
+        on_user_update(self.env_dd, lambda v: self._user(lambda: cmd.LoadEnv(_env_name(v))))
+        on_user_update(self.agent_dd, lambda v: self._user(lambda: cmd.LoadAgent(str(v))))
+        on_user_update(
+            self.seed_num, lambda v: self._user(lambda: cmd.Reset(whole_number(v, "Start seed", 0, MAX_SEED)))
+        )
+        on_user_update(self.scrub, lambda v: self._user(lambda: cmd.Seek(whole_number(v, "Step", 0, 50))))
+        on_user_update(
+            self.speed, lambda v: self._user(lambda: cmd.SetSpeed(finite_number(v, "Speed", *SPEED_RANGE)))
+        )
+        self.set_goal_btn.on_click(lambda _: self._user(lambda: cmd.SetGoal(self._typed_goal())))
+        self.random_btn.on_click(lambda _: self.enqueue(cmd.RandomGoal()))
+        self.reset_btn.on_click(lambda _: self.enqueue(cmd.Reset(None)))
+        self.play_btn.on_click(lambda _: self.enqueue(cmd.Play()))
+        self.pause_btn.on_click(lambda _: self.enqueue(cmd.Pause()))
+        self.step_btn.on_click(lambda _: self.enqueue(cmd.Step()))
+
+    def _user(self, build) -> None:
+        """Build a command from widget values; a bad value is refused here, with its reason."""
+        try:
+            self.enqueue(build())
+        except ValueError as e:
+            self.show_message(f"**Refused:** {e}")
+
+    def _typed_goal(self) -> np.ndarray:
+        g = np.array([finite_number(v, "Goal", -GOAL_LIMIT, GOAL_LIMIT) for v in self.goal_vec.value])
+        return g
+
+    def show_message(self, text: str) -> None:
+        self.message.content = text
+
+    def enqueue(self, command: cmd.Command) -> None:
+        self.commands.put(command)
+
+    def _on_camera(self, camera: Any) -> None:
+        """MuJoCo's headlight shines along the view, so it follows this tab's camera."""
+        scene = self.mj_scene
+        if scene is not None:
+            try:
+                scene.follow_camera(np.asarray(camera.position), np.asarray(camera.look_at))
+            except Exception:  # the scene was replaced or the tab is closing
+                log.debug("headlight update skipped", exc_info=True)
+
+    def _on_scene_click(self, event: Any) -> None:
+        """Intersect the click ray with the table top (PickAndPlace: plus the height slider)."""
+        try:
+            o = np.array([finite_number(v, "click", -1e6, 1e6) for v in event.ray_origin])
+            d = np.array([finite_number(v, "click", -1e6, 1e6) for v in event.ray_direction])
+            height = finite_number(self.height.value, "Height", 0.0, 0.45)
+        except (ValueError, TypeError) as e:
+            self.show_message(f"**Refused:** {e}")
+            return
+        self.enqueue(cmd.ClickGoal(o, d, height))
+
+    # -- the worker: owns everything below ------------------------------------
+    def _work(self) -> None:
+        last = time.perf_counter()
+        while not self.closed.is_set():
+            timeout = 1.0 / FPS if self.playback.playing else 0.2
+            try:
+                command = self.commands.get(timeout=timeout)
+            except queue.Empty:
+                command = None
+            now = time.perf_counter()
+            if command is not None:
+                self._run(command)
+            if self.playback.advance(now - last):
+                self._show_frame(self.playback.frame)
+            last = now
+
+    def _run(self, command: Any) -> None:
+        try:
+            handler = self._handlers()[type(command)]
+            handler(command)
+        except (GoalError, CheckpointError, ValueError) as e:
+            self.show_message(f"**Refused:** {e}")
+        except Exception as e:  # keep the tab alive whatever one command does
+            if not self.closed.is_set():
+                log.exception("command %s failed", type(command).__name__)
+                self.show_message(f"**Error:** {type(e).__name__}: {e}")
+        finally:
+            self.commands.task_done()
+
+    def _handlers(self) -> dict[type, Any]:
+        return {
+            cmd.LoadEnv: self._load_env,
+            cmd.LoadAgent: lambda c: self._load_agent(c.name),
+            cmd.SetGoal: lambda c: self._set_goal(c.goal),
+            cmd.ClickGoal: self._click_goal,
+            cmd.RandomGoal: lambda c: self._random_goal(),
+            cmd.Reset: lambda c: self._reset(c.seed),
+            cmd.Play: lambda c: self._play(),
+            cmd.Pause: lambda c: self.playback.pause(),
+            cmd.Step: lambda c: self._show_frame(self.playback.step()),
+            cmd.Seek: lambda c: self._seek(c.frame),
+            cmd.SetSpeed: lambda c: setattr(self.playback, "speed", c.speed),
+            cmd.RefreshAgents: lambda c: self._refresh_agents(),
+        }
+
+    def wait_idle(self, timeout: float = 30.0) -> None:
+        """Block until every queued command has run (tests and scripts use this)."""
+        deadline = time.monotonic() + timeout
+        while self.commands.unfinished_tasks and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if self.commands.unfinished_tasks:
+            raise TimeoutError("session commands did not finish in time")
+
+    def _load_env(self, c: cmd.LoadEnv) -> None:
+        if self.sim is not None:
+            self.sim.close()
+        scene = self.scenes.get(c.env)
+        self.playback.clear()
+        self.rollout = None
+        if self.mj_scene is not None:
+            self.mj_scene.remove()
+        self.mj_scene = MujocoScene(self.client.scene, scene.bodies, scene.look)
+        self.mj_scene.follow_camera(
+            np.asarray(self.client.camera.position), np.asarray(self.client.camera.look_at)
+        )
+        self.sim = Simulator(c.env, scene.body_ids)
+        self.env_dd.value = c.env  # the server's own assignment: not a user event
+        self.height.visible = c.env == "pickandplace"
+        names = self.agents.names(c.env)
+        self.agent_dd.options = names or ["(none)"]
+        chosen = c.agent if c.agent in names else (names[0] if names else "(none)")
+        self.agent_dd.value = chosen
+        self.agent_name = None
+        self._load_agent(chosen)
+        self._reset(int(self.seed_num.value), force=True)
+
+    def _refresh_agents(self) -> None:
+        if self.sim is not None:
+            names = self.agents.names(self.sim.env_name)
+            if names and set(names) != set(self.agent_dd.options):
+                current = self.agent_dd.value
+                self.agent_dd.options = names
+                if current in names:
+                    self.agent_dd.value = current
+
+    def _load_agent(self, name: str) -> None:
+        if name == self.agent_name and self.policy is not None:
+            return
+        self.policy, self.agent_name = None, None
+        if name == "(none)":
+            self.space_md.content = "Goal space: no trained agent for this env; train one in Jobs."
+            return
+        policy = load_policy(self.agents.path(name))
+        if self.sim is not None and policy.env != self.sim.env_name:
+            raise ValueError(f"agent {name} was trained on {policy.env}")
+        self.policy, self.agent_name = policy, name
+        self.agent_dd.value = name
+        self._forget_rollout()
+        space = policy.space
+        label = space.label() + ("" if space.name != coarse_space_name(space.env) else " (native)")
+        self.space_md.content = f"Goal space: **{label}**, relabel {policy.meta.get('relabel', '?')}"
+        if self.sim is not None:
+            self._show_goal()
+
+    def _reset(self, seed: int | None, force: bool = False) -> None:
+        """New start state. `None` draws a seed and shows it in the seed box."""
+        assert self.sim is not None
+        if seed is None:
+            seed, force = int(self.rng.integers(0, 1_000_000)), True
+            self.seed_num.value = seed
+        elif seed == self.sim.seed and not force:
+            return
+        self.sim.reset(seed)
+        self._forget_rollout()
+        self._set_poses(self.sim.start_poses())
+        self.result.content = f"Result: no rollout yet (start seed {seed})"
+        self._show_goal()
+
+    def _set_goal(self, goal: np.ndarray) -> None:
+        assert self.sim is not None
+        g = np.asarray(goal, dtype=np.float64).reshape(-1)
+        if self.sim.coarse.dim == 6 and g.shape == (3,):  # PushAndReach: keep the gripper target
+            g = np.concatenate([g, self.sim.goal[3:]])
+        self.sim.set_goal(g)
+        self._goal_changed()
+
+    def _click_goal(self, c: cmd.ClickGoal) -> None:
+        assert self.sim is not None
+        z0 = float(self.sim.low[2])
+        if abs(c.direction[2]) < 1e-9 or (z0 - c.origin[2]) / c.direction[2] <= 0:
+            raise GoalError("click the table, not the sky")
+        p = c.origin + (z0 - c.origin[2]) / c.direction[2] * c.direction
+        p[2] = z0 + (c.height if self.sim.env_name == "pickandplace" else 0.0)
+        self._set_goal(p)
+
+    def _random_goal(self) -> None:
+        assert self.sim is not None
+        self.sim.random_goal(self.rng)
+        self._goal_changed()
+
+    def _goal_changed(self) -> None:
+        self._forget_rollout()
+        self.result.content = "Result: goal changed; press Play"
+        self._show_goal()
+
+    def _forget_rollout(self) -> None:
+        self.rollout = None
+        self.playback.clear()
+        self.markers.show_path(None)
+
+    def _show_goal(self) -> None:
+        assert self.sim is not None
+        goal = self.sim.goal
+        self.goal_vec.value = tuple(float(v) for v in goal[:3])
+        space = (
+            self.policy.space
+            if self.policy
+            else goal_space(self.sim.env_name, coarse_space_name(self.sim.env_name))
+        )
+        fine = space.protoge(goal)
+        self.markers.show_goal(space, goal, fine)
+        text = "goal " + np.array2string(goal, precision=3)
+        if self.policy is not None and space.name != coarse_space_name(space.env):
+            text += f" → Protoge ({space.label()}) " + np.array2string(
+                fine[: min(6, fine.shape[0])], precision=3
+            )
+        self.show_message(text)
+
+    def _play(self) -> None:
+        if self.policy is None:
+            raise ValueError("no trained agent for this env: pick one or train one in Jobs")
+        assert self.sim is not None
+        if self.rollout is None:
+            self.rollout = self.sim.rollout(self.policy)
+            self.markers.show_path(self.rollout.object_path)
+            self.playback.load(len(self.rollout.success))
+            self._show_frame(0)
+        self.playback.play()
+
+    def _seek(self, frame: int) -> None:
+        if self.rollout is not None and frame != self.playback.frame:
+            self.playback.pause()
+            self._show_frame(self.playback.seek(frame))
+
+    def _set_poses(self, poses: np.ndarray) -> None:
+        if self.mj_scene is not None:
+            with self.client.atomic():
+                self.mj_scene.set_poses(poses)
+
+    def _show_frame(self, k: int) -> None:
+        r = self.rollout
+        if r is None:
+            return
+        self._set_poses(r.poses[k])
+        self.markers.show_achieved(r.object_path[k])
+        self.scrub.value = k
+        last = len(r.success) - 1
+        text = f"Step {k}/{last}: goal {'reached' if r.success[k] else 'not reached'}"
+        if k == last:
+            text = f"**Final: {'success' if r.final_success else 'failure'}** (step {last}, seed {r.seed})"
+        self.result.content = text
+
+    def close(self) -> None:
+        self.closed.set()
+        self.jobs_panel.close()
+        self.worker.join(timeout=5)
+        if self.sim is not None:
+            self.sim.close()
+            self.sim = None
+
+
+def _env_name(value: Any) -> str:
+    if value not in ENVS:
+        raise ValueError(f"unknown env {value!r}; valid envs: {', '.join(ENVS)}")
+    return str(value)
