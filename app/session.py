@@ -60,6 +60,7 @@ class Session:
         self.agent_name: str | None = None
         self.rollout: Rollout | None = None
         self.playback = Playback()
+        self.start_seed = 0
         self.mj_scene: MujocoScene | None = None
         self.rng = np.random.default_rng()
         self._build_gui()
@@ -127,12 +128,14 @@ class Session:
         """Build a command from widget values; a bad value is refused here, with its reason."""
         try:
             self.enqueue(build())
-        except ValueError as e:
+        except (ValueError, TypeError) as e:
             self.show_message(f"**Refused:** {e}")
 
     def _typed_goal(self) -> np.ndarray:
-        g = np.array([finite_number(v, "Goal", -GOAL_LIMIT, GOAL_LIMIT) for v in self.goal_vec.value])
-        return g
+        value = self.goal_vec.value
+        if not isinstance(value, tuple | list) or len(value) != 3:
+            raise ValueError(f"Goal must be three numbers, got {value!r}")
+        return np.array([finite_number(v, "Goal", -GOAL_LIMIT, GOAL_LIMIT) for v in value])
 
     def show_message(self, text: str) -> None:
         self.message.content = text
@@ -234,7 +237,7 @@ class Session:
         self.agent_dd.value = chosen
         self.agent_name = None
         self._load_agent(chosen)
-        self._reset(int(self.seed_num.value), force=True)
+        self._reset(self.start_seed, force=True)
 
     def _refresh_agents(self) -> None:
         if self.sim is not None:
@@ -273,6 +276,7 @@ class Session:
         elif seed == self.sim.seed and not force:
             return
         self.sim.reset(seed)
+        self.start_seed = seed
         self._forget_rollout()
         self._set_poses(self.sim.start_poses())
         self.result.content = f"Result: no rollout yet (start seed {seed})"
