@@ -182,3 +182,22 @@ def goal_bounds(env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
         low = np.concatenate([low, g - GRIP_TARGET_RANGE])
         high = np.concatenate([high, g + GRIP_TARGET_RANGE])
     return low, high
+
+
+#: Fetch resamples an object start closer than this to the gripper (gymnasium-robotics `_reset_sim`).
+OBJECT_START_CLEARANCE = 0.1
+
+
+def object_start_bounds(env: gym.Env) -> tuple[np.ndarray, np.ndarray] | None:
+    """The square the env draws the object's start from (None without an object).
+
+    Fetch draws it uniformly around the gripper's start, +-obj_range in x and y, and
+    redraws starts within OBJECT_START_CLEARANCE of the gripper.
+    """
+    u = env.unwrapped
+    if not u.has_object:
+        return None
+    xy = np.asarray(u.initial_gripper_xpos[:2], dtype=np.float64)
+    r = float(u.obj_range)
+    z = float(u.height_offset)
+    return np.array([xy[0] - r, xy[1] - r, z]), np.array([xy[0] + r, xy[1] + r, z])

@@ -35,8 +35,13 @@ class ClickGoal:
 
     origin: np.ndarray
     direction: np.ndarray
+
+
+@dataclass(frozen=True)
+class SetHeight:
+    """PickAndPlace: the height above the table that clicks set goals at."""
+
     height: float
-    """PickAndPlace: the height slider's value above the table."""
 
 
 @dataclass(frozen=True)

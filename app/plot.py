@@ -3,27 +3,41 @@
 from __future__ import annotations
 
 import io
-import json
 from collections import defaultdict
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from agent.checkpoint import atomic_write_bytes
-from agent.config import preset
+from agent.config import RELABEL_STRATEGIES, preset
 from agent.labels import paper_label
+from agent.rundir import CONFIG, METRICS, UnreadableFile, read_json_object, read_metrics
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
 
-def run_label(config: dict) -> str:
-    label = paper_label(config["env"], config["goal"], config["relabel"])
-    if config.get("extra", {}).get("init"):
+def run_label(config: dict[str, Any]) -> str:
+    """Legend label of a run's config.json; ValueError naming the field when it cannot be made."""
+    for key in ("env", "goal", "relabel"):
+        if not isinstance(config.get(key), str):
+            raise ValueError(f"{CONFIG}: {key!r} must be a string, got {config.get(key)!r}")
+    if config["relabel"] not in RELABEL_STRATEGIES:
+        raise ValueError(
+            f"{CONFIG}: unknown relabel {config['relabel']!r}; valid: {', '.join(RELABEL_STRATEGIES)}"
+        )
+    extra = config.get("extra", {})
+    if not isinstance(extra, dict) or not isinstance(config.get("preset", "paper"), str):
+        raise ValueError(f"{CONFIG}: 'extra' must be an object and 'preset' a string")
+    try:
+        label = paper_label(config["env"], config["goal"], config["relabel"])
+        default_amp = preset(config.get("preset", "paper"), config["env"], goal=config["goal"]).amp
+    except ValueError as e:  # unknown env, goal space or preset
+        raise ValueError(f"{CONFIG}: {e}") from None
+    if extra.get("init"):
         label += " (transfer)"
-    default_amp = preset(config.get("preset", "paper"), config["env"], goal=config["goal"]).amp
     if config.get("amp", default_amp) != default_amp:  # e.g. the cpu preset run in fp32
         label += f" [amp={config['amp']}]"
     return f"{config['env']} {label}"
@@ -36,26 +50,64 @@ def expand_runs(paths: list[Path]) -> list[Path]:
     """
     out = []
     for p in map(Path, paths):
-        if (p / "config.json").is_file():
+        if (p / CONFIG).is_file():
             out.append(p)
         elif p.is_dir():
-            out += sorted(d for d in p.iterdir() if (d / "config.json").is_file())
+            out += sorted(d for d in p.iterdir() if (d / CONFIG).is_file())
     return out
 
 
-def load_curves(run_dirs: list[Path]) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
-    """label -> [(episodes, test_success)] per run (seed)."""
-    groups: dict[str, list[tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
-    for d in expand_runs(run_dirs):
-        try:
-            config = json.loads((d / "config.json").read_text())
-            lines = [json.loads(x) for x in (d / "metrics.jsonl").read_text().splitlines() if x.strip()]
-        except (OSError, ValueError, KeyError) as e:
-            raise ValueError(f"{d}: not a run directory with config.json and metrics.jsonl ({e})") from None
-        if lines:
-            groups[run_label(config)].append(
-                (np.array([m["episodes"] for m in lines]), np.array([m["test_success"] for m in lines]))
+def _runs_named(path: Path) -> list[Path]:
+    """The runs that a command-line path names; ValueError for a path that names none."""
+    if not path.exists() and not path.is_symlink():
+        raise ValueError(f"{path}: no such file or directory")
+    if path.is_file():
+        return []  # a sweep's *.log among a shell glob
+    if (path / CONFIG).exists() or (path / CONFIG).is_symlink():
+        return [path]  # a run, even if its config.json turns out to be unreadable
+    runs = expand_runs([path])
+    if not runs:
+        raise ValueError(f"{path}: not a run directory (no {CONFIG}) and holds no run directories")
+    return runs
+
+
+def load_run(run: Path) -> tuple[str, tuple[np.ndarray, np.ndarray]] | None:
+    """(label, (episodes, test_success)) of one run; None while it has no evaluation yet.
+
+    Lines of metrics.jsonl that are not JSON objects with numeric `episodes` and
+    `test_success` are skipped; a file with content but no such line is an error.
+    """
+    try:
+        config = read_json_object(run / CONFIG)
+        if not config:
+            raise UnreadableFile(f"{CONFIG}: missing or an empty object")
+        label = run_label(config)
+        lines = read_metrics(run / METRICS)
+        if not lines and (run / METRICS).is_file() and (run / METRICS).stat().st_size > 0:
+            raise UnreadableFile(
+                f"{METRICS}: no usable line (each needs a JSON object with numeric 'episodes' and "
+                "'test_success')"
             )
+    except RecursionError:
+        raise ValueError(f"{run}: a run file holds JSON nested too deeply (damaged?)") from None
+    except ValueError as e:  # UnreadableFile included
+        raise ValueError(f"{run}: {e}") from None
+    if not lines:
+        return None
+    return label, (np.array([m["episodes"] for m in lines]), np.array([m["test_success"] for m in lines]))
+
+
+def load_curves(run_dirs: list[Path]) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+    """label -> [(episodes, test_success)] per run (seed); runs not yet evaluated are left out.
+
+    A path that does not exist or holds no run, and a run whose files are damaged, is a
+    ValueError naming it.
+    """
+    groups: dict[str, list[tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
+    for d in [run for p in map(Path, run_dirs) for run in _runs_named(p)]:
+        loaded = load_run(d)
+        if loaded is not None:
+            groups[loaded[0]].append(loaded[1])
     return dict(groups)
 
 
@@ -106,7 +158,9 @@ def plot(run_dirs: list[Path], out: Path, title: str | None = None) -> dict[str,
 
     groups = load_curves(run_dirs)
     if not groups:
-        raise ValueError("no metrics to plot in the given run directories")
+        raise ValueError(
+            "nothing to plot: no run among the given paths has an evaluation in metrics.jsonl yet"
+        )
     fig, ax = plt.subplots(figsize=(7, 4.2))
     summary = draw(ax, groups)
     ax.set_xlabel("training episodes")

@@ -28,7 +28,7 @@ from app.playback import FPS, SPEED_RANGE, Playback
 from app.scene_cache import SceneCache
 from app.simulator import GoalError, Rollout, Simulator
 from app.widgets import finite_number, on_user_update, whole_number
-from scenes.markers import GoalMarkers
+from scenes.markers import GoalMarkers, GoalRegion
 from scenes.viser_scene import MujocoScene
 
 log = logging.getLogger("protoge.lab")
@@ -61,6 +61,7 @@ class Session:
         self.rollout: Rollout | None = None
         self.playback = Playback()
         self.start_seed = 0
+        self.click_height = 0.0  # PickAndPlace: clicks set goals this high above the table
         self.mj_scene: MujocoScene | None = None
         self.rng = np.random.default_rng()
         self._build_gui()
@@ -70,6 +71,7 @@ class Session:
         with client.gui.add_folder("Help", expand_by_default=False):
             self.help_md = client.gui.add_markdown(help_text)
         self.markers = GoalMarkers(client.scene)
+        self.region = GoalRegion(client.scene)
         client.camera.position = CAMERA["position"]
         client.camera.look_at = CAMERA["look_at"]
         client.camera.up_direction = (0.0, 0.0, 1.0)
@@ -112,6 +114,9 @@ class Session:
         on_user_update(self.agent_dd, lambda v: self._user(lambda: cmd.LoadAgent(str(v))))
         on_user_update(
             self.seed_num, lambda v: self._user(lambda: cmd.Reset(whole_number(v, "Start seed", 0, MAX_SEED)))
+        )
+        on_user_update(
+            self.height, lambda v: self._user(lambda: cmd.SetHeight(finite_number(v, "Height", 0.0, 0.45)))
         )
         on_user_update(self.scrub, lambda v: self._user(lambda: cmd.Seek(whole_number(v, "Step", 0, 50))))
         on_user_update(
@@ -157,11 +162,10 @@ class Session:
         try:
             o = np.array([finite_number(v, "click", -1e6, 1e6) for v in event.ray_origin])
             d = np.array([finite_number(v, "click", -1e6, 1e6) for v in event.ray_direction])
-            height = finite_number(self.height.value, "Height", 0.0, 0.45)
         except (ValueError, TypeError) as e:
             self.show_message(f"**Refused:** {e}")
             return
-        self.enqueue(cmd.ClickGoal(o, d, height))
+        self.enqueue(cmd.ClickGoal(o, d))
 
     # -- the worker: owns everything below ------------------------------------
     def _work(self) -> None:
@@ -198,6 +202,7 @@ class Session:
             cmd.LoadAgent: lambda c: self._load_agent(c.name),
             cmd.SetGoal: lambda c: self._set_goal(c.goal),
             cmd.ClickGoal: self._click_goal,
+            cmd.SetHeight: self._set_height,
             cmd.RandomGoal: lambda c: self._random_goal(),
             cmd.Reset: lambda c: self._reset(c.seed),
             cmd.Play: lambda c: self._play(),
@@ -229,6 +234,8 @@ class Session:
             np.asarray(self.client.camera.position), np.asarray(self.client.camera.look_at)
         )
         self.sim = Simulator(c.env, scene.body_ids)
+        self.region.show(self.sim.low, self.sim.high, self.sim.start_region)
+        self.region.show_height(self.click_height)
         self.env_dd.value = c.env  # the server's own assignment: not a user event
         self.height.visible = c.env == "pickandplace"
         names = self.agents.names(c.env)
@@ -296,8 +303,12 @@ class Session:
         if abs(c.direction[2]) < 1e-9 or (z0 - c.origin[2]) / c.direction[2] <= 0:
             raise GoalError("click the table, not the sky")
         p = c.origin + (z0 - c.origin[2]) / c.direction[2] * c.direction
-        p[2] = z0 + (c.height if self.sim.env_name == "pickandplace" else 0.0)
+        p[2] = z0 + (self.click_height if self.sim.env_name == "pickandplace" else 0.0)
         self._set_goal(p)
+
+    def _set_height(self, c: cmd.SetHeight) -> None:
+        self.click_height = c.height
+        self.region.show_height(c.height)
 
     def _random_goal(self) -> None:
         assert self.sim is not None

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agent.envs import EPISODE_STEPS, goal_bounds, make_env
+from agent.envs import EPISODE_STEPS, goal_bounds, make_env, object_start_bounds
 from agent.goals import coarse_space_name, goal_space
 from agent.policy import Policy
 from scenes.convert import body_poses
@@ -42,6 +42,7 @@ class Simulator:
         self.coarse = goal_space(env, coarse_space_name(env))
         self.body_ids = body_ids
         self.low, self.high = goal_bounds(self.env)
+        self.start_region = object_start_bounds(self.env)
         self.seed = 0
         self.goal = np.zeros(self.coarse.dim)
         self.reset(0)

@@ -16,8 +16,10 @@ sweep again finishes it. Both backends launch the same command: results are the 
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
+import math
 import os
 import subprocess
 from concurrent.futures import ThreadPoolExecutor
@@ -83,33 +85,147 @@ class RunSpec:
             return False
 
 
-def load_spec(path: Path) -> list[list[RunSpec]]:
-    """Groups of runs, each the cartesian product of its axes."""
+#: Each axis value's type, and what an error says it must be.
+AXIS_TYPES: dict[str, tuple[type, str]] = {
+    "env": (str, "a string"),
+    "goal": (str, "a string"),
+    "relabel": (str, "a string"),
+    "seed": (int, "an integer in [0, 2**32)"),
+    "preset": (str, "a string"),
+    "episodes": (int, "an integer >= 1"),
+    "init": (str, "a run or checkpoint path (string) or null"),
+}
+#: TrainConfig fields a group may set in "overrides" (the ones `protoge train` has flags for).
+OVERRIDES = {f.name: f for f in dataclasses.fields(TrainConfig) if f.name not in (*AXES, "extra")}
+SPEC_KEYS = ("out", "groups")
+
+
+def _axis_value_ok(key: str, v: Any) -> bool:
+    kind, _ = AXIS_TYPES[key]
+    if key == "init" and v is None:
+        return True  # no transfer
+    if not isinstance(v, kind) or isinstance(v, bool):
+        return False
+    if key == "seed":
+        return 0 <= v < 2**32
+    if key == "episodes":
+        return v >= 1
+    return v != ""
+
+
+def _override_ok(name: str, v: Any) -> str | None:
+    """None when `v` suits TrainConfig field `name`, else what it must be."""
+    kind = type(OVERRIDES[name].default)
+    if kind is bool:
+        return None if isinstance(v, bool) else "true or false"
+    if isinstance(v, bool):
+        return f"a {kind.__name__}"
+    if kind is int:
+        return None if isinstance(v, int) else "an integer"
+    if kind is float:
+        return None if isinstance(v, int | float) and math.isfinite(v) else "a finite number"
+    return None if isinstance(v, kind) else f"a {kind.__name__}"
+
+
+def _group_axes(group: dict[str, Any], where: str) -> dict[str, list[Any]]:
+    """The group's axes as non-empty lists of well-typed values."""
+    unknown = sorted(set(group) - set(AXES) - {"overrides"})
+    if unknown:
+        raise ValueError(f"{where} has unknown keys {unknown}; valid: {', '.join(AXES + ('overrides',))}")
+    axes: dict[str, list[Any]] = {}
+    for key in AXES:
+        if key not in group:
+            continue
+        values = group[key] if isinstance(group[key], list) else [group[key]]
+        if not values:
+            raise ValueError(f"{where}: {key!r} is an empty list (give at least one value)")
+        for v in values:
+            if not _axis_value_ok(key, v):
+                raise ValueError(
+                    f"{where}: {key!r} must be {AXIS_TYPES[key][1]} or a list of them, got {v!r}"
+                )
+        axes[key] = values
+    axes.setdefault("init", [None])
+    axes.setdefault("preset", ["cpu"])
+    missing = [k for k in AXES if k not in axes]
+    if missing:
+        raise ValueError(f"{where} needs {missing}")
+    return axes
+
+
+def _group_overrides(group: dict[str, Any], where: str) -> dict[str, Any]:
+    overrides = group.get("overrides", {})
+    if not isinstance(overrides, dict):
+        raise ValueError(f"{where}: 'overrides' must be an object, got {type(overrides).__name__}")
+    for name, v in overrides.items():
+        if name in AXES:
+            raise ValueError(f"{where}: {name!r} is an axis of the group, not an override; move it up")
+        if name not in OVERRIDES:
+            raise ValueError(f"{where}: unknown override {name!r}; valid: {', '.join(OVERRIDES)}")
+        need = _override_ok(name, v)
+        if need:
+            raise ValueError(f"{where}: override {name!r} must be {need}, got {v!r}")
+    return dict(overrides)
+
+
+def _read_spec(path: Path) -> dict[str, Any]:
     try:
-        spec = json.loads(Path(path).read_text())
-    except (OSError, ValueError) as e:
-        raise ValueError(f"{path}: cannot read sweep spec ({e})") from None
-    if not isinstance(spec, dict) or "groups" not in spec or "out" not in spec:
-        raise ValueError(f"{path}: a sweep spec needs 'out' and 'groups'")
+        text = Path(path).read_text()
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read sweep spec ({e.strerror or e})") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a JSON sweep spec (not UTF-8 text)") from None
+    try:
+        spec = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not a JSON sweep spec ({e})") from None
+    except RecursionError:
+        raise ValueError(f"{path}: not a usable sweep spec (nested too deeply)") from None
+    if not isinstance(spec, dict):
+        raise ValueError(
+            f"{path}: a sweep spec is a JSON object with 'out' and 'groups', not a {type(spec).__name__}"
+        )
+    unknown = sorted(set(spec) - set(SPEC_KEYS))
+    if unknown:
+        raise ValueError(f"{path}: unknown keys {unknown}; a sweep spec has only 'out' and 'groups'")
+    for key in SPEC_KEYS:
+        if key not in spec:
+            raise ValueError(f"{path}: a sweep spec needs {key!r} (see experiments/*.json)")
+    if not isinstance(spec["out"], str) or not spec["out"]:
+        raise ValueError(
+            f"{path}: 'out' must be the sweep's output directory as a string, got {spec['out']!r}"
+        )
+    groups = spec["groups"]
+    if not isinstance(groups, list) or not groups:
+        raise ValueError(f"{path}: 'groups' must be a non-empty list of objects, got {groups!r:.60}")
+    return spec
+
+
+def load_spec(path: Path) -> list[list[RunSpec]]:
+    """Groups of runs, each the cartesian product of its axes.
+
+    Anything wrong with the spec is a ValueError naming the file, the group and the key,
+    raised before any run starts.
+    """
+    spec = _read_spec(path)
     out = Path(spec["out"])
-    groups = []
+    groups: list[list[RunSpec]] = []
+    seen: set[Path] = set()
     for gi, group in enumerate(spec["groups"]):
-        unknown = set(group) - set(AXES) - {"overrides"}
-        if unknown:
-            raise ValueError(
-                f"{path}: group {gi} has unknown keys {sorted(unknown)}; valid: {AXES + ('overrides',)}"
-            )
-        axes = {k: (v if isinstance(v, list) else [v]) for k, v in group.items() if k != "overrides"}
-        axes.setdefault("init", [None])
-        axes.setdefault("preset", ["cpu"])
-        missing = [k for k in AXES if k not in axes]
-        if missing:
-            raise ValueError(f"{path}: group {gi} needs {missing}")
+        where = f"{path}: group {gi}"
+        if not isinstance(group, dict):
+            raise ValueError(f"{where} must be an object of axes, got {type(group).__name__}")
+        axes, overrides = _group_axes(group, where), _group_overrides(group, where)
         runs = []
         for values in itertools.product(*(axes[k] for k in AXES)):
-            kw = dict(zip(AXES, values, strict=True))
-            run = RunSpec(out=out, overrides=dict(group.get("overrides", {})), **kw)
-            run.config()
+            run = RunSpec(out=out, overrides=dict(overrides), **dict(zip(AXES, values, strict=True)))
+            try:
+                run.config()
+            except ValueError as e:
+                raise ValueError(f"{where} ({run.name}): {e}") from None
+            if run.run_dir in seen:
+                raise ValueError(f"{where}: run {run.name} appears twice in the spec (same run directory)")
+            seen.add(run.run_dir)
             runs.append(run)
         groups.append(runs)
     return groups

@@ -5,7 +5,10 @@
   gripper position; for ALL the same, plus a readout of the other encoded dims;
   for PushAndReach's native goal, the gripper target ball;
 - achieved goal: a small orange ball at the object (or gripper, in Reach);
-- the object's path during a rollout: a polyline.
+- the object's path during a rollout: a polyline;
+- where goals may be set: the env's goal range outlined on the table (PickAndPlace:
+  the volume above it, plus a plane at the height slider's value), and the square
+  the object's start is drawn from.
 """
 
 from __future__ import annotations
@@ -18,6 +21,92 @@ GOAL_COLOR = (230, 40, 40)
 GHOST_COLOR = (40, 200, 90)
 ACHIEVED_COLOR = (255, 150, 0)
 PATH_COLOR = (30, 90, 230)
+REGION_COLOR = (230, 40, 40)
+START_COLOR = (120, 120, 120)
+REGION_LIFT = 0.002  # above the table top, so the outline is not hidden in it
+
+
+def rectangle_segments(low: np.ndarray, high: np.ndarray, z: float) -> np.ndarray:
+    """(4, 2, 3) edges of the axis-aligned rectangle [low, high] (x, y) at height z."""
+    (x0, y0), (x1, y1) = low[:2], high[:2]
+    corners = np.array([[x0, y0, z], [x1, y0, z], [x1, y1, z], [x0, y1, z]])
+    return np.stack([corners, np.roll(corners, -1, axis=0)], axis=1)
+
+
+def box_segments(low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    """(12, 2, 3) edges of the axis-aligned box [low, high]."""
+    bottom = rectangle_segments(low, high, float(low[2]))
+    top = rectangle_segments(low, high, float(high[2]))
+    pillars = np.stack([bottom[:, 0], top[:, 0]], axis=1)
+    return np.concatenate([bottom, top, pillars])
+
+
+class GoalRegion:
+    """Where a click is accepted, and where the object starts, in one client's scene."""
+
+    def __init__(self, scene, prefix: str = "/region"):
+        self.scene = scene
+        self.prefix = prefix
+        self._handles: list = []
+        self.plane = None
+        self.low = self.high = None
+
+    def show(self, goal_low, goal_high, start: tuple[np.ndarray, np.ndarray] | None) -> None:
+        """Draw the (coarse, object-part) goal range [low, high] and the start square."""
+        self.clear()
+        low, high = np.asarray(goal_low, dtype=np.float64)[:3], np.asarray(goal_high, dtype=np.float64)[:3]
+        self.low, self.high = low, high
+        z = float(low[2]) + REGION_LIFT
+        edges = box_segments(low, high) if high[2] > low[2] else rectangle_segments(low, high, z)
+        self._handles.append(
+            self.scene.add_line_segments(
+                f"{self.prefix}/goal_range", edges.astype(np.float32), REGION_COLOR, thickness=0.003
+            )
+        )
+        size = high - low
+        self._handles.append(
+            self.scene.add_box(
+                f"{self.prefix}/goal_area",
+                color=REGION_COLOR,
+                dimensions=(float(size[0]), float(size[1]), 0.001),
+                position=(float(low[0] + size[0] / 2), float(low[1] + size[1] / 2), z),
+                opacity=0.12,
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+        )
+        if high[2] > low[2]:  # in the air: the plane a click lands on at the slider's height
+            self.plane = self.scene.add_box(
+                f"{self.prefix}/height_plane",
+                color=REGION_COLOR,
+                dimensions=(float(size[0]), float(size[1]), 0.001),
+                position=(float(low[0] + size[0] / 2), float(low[1] + size[1] / 2), z),
+                opacity=0.2,
+                cast_shadow=False,
+                receive_shadow=False,
+            )
+            self._handles.append(self.plane)
+        if start is not None:
+            s_low, s_high = start
+            self._handles.append(
+                self.scene.add_line_segments(
+                    f"{self.prefix}/object_start",
+                    rectangle_segments(s_low, s_high, float(s_low[2]) + REGION_LIFT).astype(np.float32),
+                    START_COLOR,
+                    thickness=0.002,
+                )
+            )
+
+    def show_height(self, height: float) -> None:
+        """Move the PickAndPlace plane to `height` above the table."""
+        if self.plane is not None and self.low is not None:
+            p = self.plane.position
+            self.plane.position = (p[0], p[1], float(self.low[2]) + REGION_LIFT + height)
+
+    def clear(self) -> None:
+        for h in self._handles:
+            h.remove()
+        self._handles, self.plane = [], None
 
 
 def protoge_positions(space: GoalSpace, fine_goal: np.ndarray) -> dict[str, np.ndarray]:

@@ -152,6 +152,9 @@ def test_the_help_legend_names_the_markers_colours_and_threshold():
         ("blue line", markers.PATH_COLOR, 2),
     ):
         assert words in text and int(np.argmax(colour)) == channel
+    assert "(red outline on the table)" in text and int(np.argmax(markers.REGION_COLOR)) == 0
+    grey = np.array(markers.START_COLOR)
+    assert "**grey square**" in text and np.ptp(grey) == 0
     r, g, b = markers.ACHIEVED_COLOR
     assert "(orange dot)" in text and r > g > b
     assert f"{COARSE_THRESHOLD} m" in text

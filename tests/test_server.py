@@ -309,3 +309,39 @@ def test_a_corrupt_agent_is_refused_and_the_tab_keeps_working(lab, tiny_checkpoi
         assert s.rollout is not None and len(s.rollout.success) == 51
     finally:
         s.close()
+
+
+def test_goal_region_is_drawn_where_clicks_are_accepted(lab):
+    from types import SimpleNamespace
+
+    from scenes.markers import box_segments, rectangle_segments
+
+    s = session(lab)
+    try:
+        region = {h.name: h for h in s.region._handles}
+        edges = region["/region/goal_range"].points
+        # The outline's corners are the goal range's: a click just inside is accepted,
+        # just outside refused with the range in the message.
+        np.testing.assert_allclose(edges[:, :, :2].min(axis=(0, 1)), s.sim.low[:2], atol=1e-6)
+        np.testing.assert_allclose(edges[:, :, :2].max(axis=(0, 1)), s.sim.high[:2], atol=1e-6)
+        start = region["/region/object_start"].points
+        assert start[:, :, 0].max() - start[:, :, 0].min() == pytest.approx(0.3, abs=1e-6)  # +-obj_range
+        x_in, x_out = s.sim.high[0] - 0.005, s.sim.high[0] + 0.005
+        for x, ok in ((x_in, True), (x_out, False)):
+            s._on_scene_click(SimpleNamespace(ray_origin=(x, 0.75, 2.0), ray_direction=(0.0, 0.0, -1.0)))
+            s.wait_idle()
+            assert ok == ("Refused" not in s.message.content), s.message.content
+        assert "outside" in s.message.content and f"{s.sim.high[0]:.3f}" in s.message.content
+        s.enqueue(cmd.LoadEnv("pickandplace"))
+        s.enqueue(cmd.SetHeight(0.3))
+        s.wait_idle()
+        region = {h.name: h for h in s.region._handles}
+        assert region["/region/goal_range"].points.shape == (12, 2, 3)  # a volume above the table
+        assert s.region.plane.position[2] == pytest.approx(s.sim.low[2] + 0.002 + 0.3)
+        s._on_scene_click(SimpleNamespace(ray_origin=(1.34, 0.75, 2.0), ray_direction=(0.0, 0.0, -1.0)))
+        s.wait_idle()
+        assert s.sim.goal[2] == pytest.approx(s.sim.low[2] + 0.3)  # the click lands on the plane's height
+    finally:
+        s.close()
+    assert rectangle_segments(np.zeros(3), np.ones(3), 0.0).shape == (4, 2, 3)
+    assert box_segments(np.zeros(3), np.ones(3)).shape == (12, 2, 3)
