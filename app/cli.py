@@ -180,9 +180,18 @@ def _lab(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     token = args.token or os.environ.get(TOKEN_ENV) or None
-    lab = Lab(host=args.host, port=args.port, runs_dir=args.runs, token=token, no_token=args.no_token)
+    lab = Lab(
+        host=args.host,
+        port=args.port,
+        runs_dir=args.runs,
+        token=token,
+        no_token=args.no_token,
+        read_only=args.read_only,
+    )
     agents = lab.agents.list()
     default = "push-objgrip-futureactual"
+    if args.read_only:
+        print("read-only: no tab can start or stop jobs; start them with `protoge train`", file=sys.stderr)
     print(
         f"ProtoGE Lab at {lab.url}  (agents: {len(agents)}; default: "
         f"{default if default in agents else 'none found'}; Ctrl+C stops)",
@@ -224,6 +233,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument(
         "--no-token", action="store_true", help="no token (loopback only; any local user can drive it)"
+    )
+    p.add_argument(
+        "--read-only",
+        action="store_true",
+        help="tabs may inspect and play but not launch or cancel jobs (a classroom's shared URL)",
     )
     args = parser.parse_args(argv)
     from agent.checkpoint import CheckpointError

@@ -100,3 +100,21 @@ def test_no_token_is_loopback_only(tmp_path):
         Lab(host="0.0.0.0", port=free_port(), runs_dir=tmp_path, no_token=True)
     with pytest.raises(ValueError, match="16 characters"):
         Lab(port=free_port(), runs_dir=tmp_path, token="short")
+
+
+def test_a_read_only_lab_offers_no_launch_or_cancel(tmp_path, tiny_checkpoints):
+    from tests.conftest import HeadlessClient
+
+    lab = Lab(port=free_port(), runs_dir=tmp_path / "runs", checkpoints_dir=tiny_checkpoints, read_only=True)
+    try:
+        s = lab.new_session(HeadlessClient(lab.server))
+        s.wait_idle()
+        panel = s.jobs_panel
+        assert panel.launch.disabled and panel.cancel_btn.disabled
+        panel._launch()  # a raw client can still send the click: refused in the handler too
+        assert "read-only" in s.message.content
+        assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
+        assert s.policy is not None  # inspecting and playing still work
+        s.close()
+    finally:
+        lab.stop()
