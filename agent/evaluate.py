@@ -18,6 +18,7 @@ def run_episodes(
     seed: int,
     coarse: GoalSpace,
     info_goal_key: str | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> dict:
     """Play `episodes` episodes on `envs` in lockstep batches, episode k reset with seed + k.
 
@@ -25,6 +26,7 @@ def run_episodes(
     measured to the env's own coarse goal: the observation's `desired_goal` for the
     unmodified env, or `info[info_goal_key]` for a wrapper whose `desired_goal` is a
     Protoge (ProtogeWrapper.COARSE_GOAL; the observation holds only declared keys).
+    `progress(done)` is called after each batch; it may raise to stop early.
     """
     succ, dist = [], []
     done = 0
@@ -41,6 +43,8 @@ def run_episodes(
             goal = o["desired_goal"] if info_goal_key is None else info[info_goal_key]
             dist.append(float(np.linalg.norm(coarse.achieved(o["observation"]) - goal)))
         done += len(batch)
+        if progress is not None:
+            progress(done)
     return {
         "success_rate": float(np.mean(succ)),
         "final_distance": float(np.mean(dist)),
@@ -48,12 +52,22 @@ def run_episodes(
     }
 
 
-def evaluate_policy(policy: Policy, episodes: int = 100, seed: int = 123, n_envs: int = 10) -> dict:
-    """Success rate and mean final distance of `policy` on the unmodified env."""
+def evaluate_policy(
+    policy: Policy,
+    episodes: int = 100,
+    seed: int = 123,
+    n_envs: int = 10,
+    progress: Callable[[int], None] | None = None,
+) -> dict:
+    """Success rate and mean final distance of `policy` on the unmodified env.
+
+    Episode k starts from `reset(seed=seed + k)`: start state and goal as the env draws
+    them, so two policies evaluated with one seed face the same episodes.
+    """
     coarse = goal_space(policy.env, coarse_space_name(policy.env))
     envs = [make_env(policy.env) for _ in range(min(n_envs, episodes))]
     try:
-        result = run_episodes(envs, policy, episodes, seed, coarse)
+        result = run_episodes(envs, policy, episodes, seed, coarse, progress=progress)
     finally:
         for e in envs:
             e.close()

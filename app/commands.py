@@ -81,6 +81,20 @@ class SetSpeed:
 
 
 @dataclass(frozen=True)
+class SetAgentB:
+    """Compare: the second agent, shown beside the first ("(none)" stops comparing)."""
+
+    name: str
+
+
+@dataclass(frozen=True)
+class Evaluate:
+    """Compare: score both agents on `episodes` shared episodes."""
+
+    episodes: int
+
+
+@dataclass(frozen=True)
 class RefreshAgents:
     """A job finished: offer its agent without disturbing the current choice."""
 

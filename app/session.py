@@ -22,8 +22,11 @@ from agent.checkpoint import CheckpointError
 from agent.goals import ENVS, coarse_space_name, goal_space
 from agent.policy import Policy, load_policy
 from app import commands as cmd
+from app.compare import CAMERA as COMPARE_CAMERA
+from app.compare import CompareView, evaluate_pair, verdicts
 from app.jobs import Agents, JobManager
 from app.jobs_panel import JobsPanel
+from app.markdown import escape
 from app.playback import FPS, SPEED_RANGE, Playback
 from app.scene_cache import SceneCache
 from app.simulator import GoalError, Rollout, Simulator
@@ -63,12 +66,28 @@ class Session:
         self.start_seed = 0
         self.click_height = 0.0  # PickAndPlace: clicks set goals this high above the table
         self.mj_scene: MujocoScene | None = None
+        self.compare: CompareView | None = None
+        self.policy_b: Policy | None = None
+        self.name_b: str | None = None
+        self.rollout_b: Rollout | None = None
+        self.evaluation: threading.Thread | None = None
+        self.last_evaluation: tuple[dict, dict] | None = None
         self.rng = np.random.default_rng()
-        self._build_gui()
-        self.jobs_panel = JobsPanel(
-            client, jobs, agents, self.show_message, lambda: self.enqueue(cmd.RefreshAgents()), can_run_jobs
-        )
-        with client.gui.add_folder("Help", expand_by_default=False):
+        tabs = client.gui.add_tab_group()
+        with tabs.add_tab("Inspect"):
+            self._build_gui()
+        with tabs.add_tab("Compare"):
+            self._build_compare_gui()
+        with tabs.add_tab("Train"):
+            self.jobs_panel = JobsPanel(
+                client,
+                jobs,
+                agents,
+                self.show_message,
+                lambda: self.enqueue(cmd.RefreshAgents()),
+                can_run_jobs,
+            )
+        with tabs.add_tab("Help"):
             self.help_md = client.gui.add_markdown(help_text)
         self.markers = GoalMarkers(client.scene)
         self.region = GoalRegion(client.scene)
@@ -128,6 +147,24 @@ class Session:
         self.play_btn.on_click(lambda _: self.enqueue(cmd.Play()))
         self.pause_btn.on_click(lambda _: self.enqueue(cmd.Pause()))
         self.step_btn.on_click(lambda _: self.enqueue(cmd.Step()))
+
+    def _build_compare_gui(self) -> None:
+        gui = self.client.gui
+        gui.add_markdown(
+            "Pick a second agent of the same env: it plays from the same start to the same goal "
+            "in a copy of the scene beside the first (A: the Inspect tab's agent, B: this one)."
+        )
+        self.agent_b_dd = gui.add_dropdown("Agent B", options=["(none)"])
+        self.eval_n = gui.add_number("Episodes", initial_value=50, min=1, max=1000, step=1)
+        self.eval_btn = gui.add_button("Evaluate A and B")
+        self.eval_bar = gui.add_progress_bar(0.0, visible=False)
+        self.eval_md = gui.add_markdown(
+            "Evaluate plays both agents on the same episodes, drawn as the env draws them."
+        )
+        on_user_update(self.agent_b_dd, lambda v: self._user(lambda: cmd.SetAgentB(str(v))))
+        self.eval_btn.on_click(
+            lambda _: self._user(lambda: cmd.Evaluate(whole_number(self.eval_n.value, "Episodes", 1, 1000)))
+        )
 
     def _user(self, build) -> None:
         """Build a command from widget values; a bad value is refused here, with its reason."""
@@ -211,6 +248,8 @@ class Session:
             cmd.Seek: lambda c: self._seek(c.frame),
             cmd.SetSpeed: lambda c: setattr(self.playback, "speed", c.speed),
             cmd.RefreshAgents: lambda c: self._refresh_agents(),
+            cmd.SetAgentB: lambda c: self._set_agent_b(c.name),
+            cmd.Evaluate: lambda c: self._evaluate(c.episodes),
         }
 
     def wait_idle(self, timeout: float = 30.0) -> None:
@@ -227,6 +266,7 @@ class Session:
         scene = self.scenes.get(c.env)
         self.playback.clear()
         self.rollout = None
+        self._set_agent_b("(none)")
         if self.mj_scene is not None:
             self.mj_scene.remove()
         self.mj_scene = MujocoScene(self.client.scene, scene.bodies, scene.look)
@@ -240,6 +280,8 @@ class Session:
         self.height.visible = c.env == "pickandplace"
         names = self.agents.names(c.env)
         self.agent_dd.options = names or ["(none)"]
+        self.agent_b_dd.options = ["(none)", *names]
+        self.agent_b_dd.value = "(none)"
         chosen = c.agent if c.agent in names else (names[0] if names else "(none)")
         self.agent_dd.value = chosen
         self.agent_name = None
@@ -250,10 +292,12 @@ class Session:
         if self.sim is not None:
             names = self.agents.names(self.sim.env_name)
             if names and set(names) != set(self.agent_dd.options):
-                current = self.agent_dd.value
+                current, current_b = self.agent_dd.value, self.agent_b_dd.value
                 self.agent_dd.options = names
+                self.agent_b_dd.options = ["(none)", *names]
                 if current in names:
                     self.agent_dd.value = current
+                self.agent_b_dd.value = current_b if current_b in names else "(none)"
 
     def _load_agent(self, name: str) -> None:
         if name == self.agent_name and self.policy is not None:
@@ -322,6 +366,9 @@ class Session:
 
     def _forget_rollout(self) -> None:
         self.rollout = None
+        self.rollout_b = None
+        if self.compare is not None:
+            self.compare.markers.show_path(None)
         self.playback.clear()
         self.markers.show_path(None)
 
@@ -336,6 +383,8 @@ class Session:
         )
         fine = space.protoge(goal)
         self.markers.show_goal(space, goal, fine)
+        if self.compare is not None and self.policy_b is not None:
+            self.compare.markers.show_goal(self.policy_b.space, goal, self.policy_b.space.protoge(goal))
         text = "goal " + np.array2string(goal, precision=3)
         if self.policy is not None and space.name != coarse_space_name(space.env):
             text += f" → Protoge ({space.label()}) " + np.array2string(
@@ -350,6 +399,9 @@ class Session:
         if self.rollout is None:
             self.rollout = self.sim.rollout(self.policy)
             self.markers.show_path(self.rollout.object_path)
+            if self.compare is not None and self.policy_b is not None:
+                self.rollout_b = self.sim.rollout(self.policy_b)  # same seed, same goal
+                self.compare.markers.show_path(self.rollout_b.object_path)
             self.playback.load(len(self.rollout.success))
             self._show_frame(0)
         self.playback.play()
@@ -359,23 +411,89 @@ class Session:
             self.playback.pause()
             self._show_frame(self.playback.seek(frame))
 
-    def _set_poses(self, poses: np.ndarray) -> None:
-        if self.mj_scene is not None:
-            with self.client.atomic():
+    def _set_poses(self, poses: np.ndarray, poses_b: np.ndarray | None = None) -> None:
+        with self.client.atomic():
+            if self.mj_scene is not None:
                 self.mj_scene.set_poses(poses)
+            if self.compare is not None:
+                self.compare.bodies.set_poses(poses if poses_b is None else poses_b)
 
     def _show_frame(self, k: int) -> None:
-        r = self.rollout
+        r, rb = self.rollout, self.rollout_b
         if r is None:
             return
-        self._set_poses(r.poses[k])
+        self._set_poses(r.poses[k], None if rb is None else rb.poses[k])
         self.markers.show_achieved(r.object_path[k])
         self.scrub.value = k
         last = len(r.success) - 1
         text = f"Step {k}/{last}: goal {'reached' if r.success[k] else 'not reached'}"
         if k == last:
             text = f"**Final: {'success' if r.final_success else 'failure'}** (step {last}, seed {r.seed})"
+        if rb is not None and self.compare is not None:
+            self.compare.markers.show_achieved(rb.object_path[k])
+            text = verdicts(r, rb, k)
         self.result.content = text
+
+    def _set_agent_b(self, name: str) -> None:
+        """Show agent B beside A (same env), or stop comparing with "(none)"."""
+        if self.compare is not None:
+            self.compare.remove()
+        self.compare, self.policy_b, self.name_b, self.rollout_b = None, None, None, None
+        if name == "(none)" or self.sim is None:
+            self.agent_b_dd.value = "(none)"
+            self.client.camera.position, self.client.camera.look_at = CAMERA["position"], CAMERA["look_at"]
+            return
+        policy = load_policy(self.agents.path(name))
+        if policy.env != self.sim.env_name:
+            raise ValueError(f"agent {name} was trained on {policy.env}, the scene is {self.sim.env_name}")
+        self.policy_b, self.name_b = policy, name
+        self.agent_b_dd.value = name
+        self.compare = CompareView(
+            self.client.scene, self.scenes.get(self.sim.env_name), str(self.agent_name), name
+        )
+        self.client.camera.position = COMPARE_CAMERA["position"]
+        self.client.camera.look_at = COMPARE_CAMERA["look_at"]
+        self._forget_rollout()
+        self._set_poses(self.sim.start_poses())
+        self.result.content = "Result: comparing; press Play"
+        self._show_goal()
+
+    def _evaluate(self, episodes: int) -> None:
+        """Score A and B on the same episodes in a thread of its own: the tab stays live."""
+        if self.policy is None or self.policy_b is None:
+            raise ValueError("pick agent B (and agent A in Inspect) to evaluate both")
+        if self.evaluation is not None and self.evaluation.is_alive():
+            raise ValueError("an evaluation is already running")
+        a, b, name_a, name_b = self.policy, self.policy_b, self.agent_name, self.name_b
+        seed = int(self.rng.integers(0, 1_000_000))
+        self.eval_bar.visible, self.eval_bar.value = True, 0.0
+        self.eval_md.content = (
+            f"Evaluating A and B on {episodes} episodes (seeds {seed}..{seed + episodes - 1})..."
+        )
+
+        def progress(fraction: float) -> None:
+            if self.closed.is_set():
+                raise _TabClosed
+            self.eval_bar.value = 100.0 * fraction
+
+        def run() -> None:
+            try:
+                ra, rb = evaluate_pair(a, b, episodes, seed, progress)
+            except _TabClosed:
+                return
+            except Exception as e:  # shown, never raised into a dead thread
+                self.eval_md.content = f"**Error:** {type(e).__name__}: {e}"
+                return
+            self.eval_md.content = (
+                f"| agent | coarse success | final distance |\n|---|---|---|\n"
+                f"| A: {escape(str(name_a))} | {ra['success_rate']:.2f} | {ra['final_distance']:.3f} |\n"
+                f"| B: {escape(str(name_b))} | {rb['success_rate']:.2f} | {rb['final_distance']:.3f} |\n\n"
+                f"{episodes} episodes, start seeds {seed}..{seed + episodes - 1}, the same for both."
+            )
+            self.last_evaluation = (ra, rb)
+
+        self.evaluation = threading.Thread(target=run, name=f"evaluate-{self.client.client_id}", daemon=True)
+        self.evaluation.start()
 
     def close(self) -> None:
         self.closed.set()
@@ -384,6 +502,10 @@ class Session:
         if self.sim is not None:
             self.sim.close()
             self.sim = None
+
+
+class _TabClosed(Exception):
+    """Stops a tab's evaluation thread when the tab goes away."""
 
 
 def _env_name(value: Any) -> str:

@@ -28,13 +28,18 @@ class SceneLook:
 class MujocoScene:
     """The handles of one env's scene in one client; `remove` before building another."""
 
-    def __init__(self, scene, bodies: list[BodyMesh], look: SceneLook, prefix: str = "/mujoco"):
+    def __init__(
+        self, scene, bodies: list[BodyMesh], look: SceneLook, prefix: str = "/mujoco", lit: bool = True
+    ):
+        """`lit=False` builds a copy of the bodies only (a second agent's scene beside the
+        first, under a prefix whose frame offsets it), which the first's lights light."""
         self.scene = scene
         self.prefix = prefix
-        scene.configure_environment_map(None)  # MuJoCo lights only
-        scene.configure_default_lights(enabled=False)
-        if look.background is not None:
-            scene.set_background_image(np.full((4, 4, 3), look.background, dtype=np.uint8), format="png")
+        if lit:
+            scene.configure_environment_map(None)  # MuJoCo lights only
+            scene.configure_default_lights(enabled=False)
+            if look.background is not None:
+                scene.set_background_image(np.full((4, 4, 3), look.background, dtype=np.uint8), format="png")
         self.frames = []
         self._handles = []
         for b in bodies:
@@ -53,8 +58,10 @@ class MujocoScene:
                         receive_shadow=False,
                     )
                 )
-        self._handles += add_lights(scene, list(look.lights), prefix=f"{prefix}/lights")
         self.headlight = None
+        if not lit:
+            return
+        self._handles += add_lights(scene, list(look.lights), prefix=f"{prefix}/lights")
         if look.headlight is not None:
             self.headlight = add_lights(scene, [look.headlight], prefix=f"{prefix}/headlight")[0]
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from app import commands as cmd
 from app.server import Lab
 from bench.soak import CHROMIUM, browser
 from tests.conftest import REPO, free_port, wait_for
@@ -33,6 +34,7 @@ def test_click_a_goal_and_play_in_chromium(tmp_path):
             assert wait_for(lambda: lab.sessions and next(iter(lab.sessions.values())).sim is not None, 30)
             session = next(iter(lab.sessions.values()))
             session.wait_idle()
+            label_agent = session.agent_name
             page.wait_for_timeout(1500)  # let WebGL draw the meshes
             page.screenshot(path=str(shots / "lab-start.png"))
             pixels = np.asarray(Image.open(shots / "lab-start.png").convert("L"), dtype=np.float64)
@@ -55,5 +57,24 @@ def test_click_a_goal_and_play_in_chromium(tmp_path):
             assert ("success" in label) or ("failure" in label)
             assert ("success" in label) == session.rollout.final_success
             page.screenshot(path=str(shots / "lab-rollout.png"))
+
+            # Compare: agent B beside A, both verdicts on the page, as the server computed them.
+            b = (
+                "push-obj-futureactual"
+                if "push-obj-futureactual" in lab.agents.names("push")
+                else label_agent
+            )
+            page.get_by_role("tab", name="Compare").click()
+            session.enqueue(cmd.SetAgentB(b))
+            session.wait_idle()
+            page.get_by_role("tab", name="Inspect").click()
+            page.get_by_role("button", name="Play").click()
+            page.get_by_text("Final: A").first.wait_for(timeout=60_000)
+            text = page.get_by_text("Final: A").first.inner_text()
+            word = {True: "success", False: "failure"}
+            a_final, b_final = session.rollout.final_success, session.rollout_b.final_success
+            assert f"A {word[a_final]} · B {word[b_final]}" in text
+            page.wait_for_timeout(500)
+            page.screenshot(path=str(shots / "lab-compare.png"))
     finally:
         lab.stop()

@@ -345,3 +345,34 @@ def test_goal_region_is_drawn_where_clicks_are_accepted(lab):
         s.close()
     assert rectangle_segments(np.zeros(3), np.ones(3), 0.0).shape == (4, 2, 3)
     assert box_segments(np.zeros(3), np.ones(3)).shape == (12, 2, 3)
+
+
+def test_compare_two_agents_side_by_side_and_evaluate_both(lab):
+    s = session(lab)
+    try:
+        s.enqueue(cmd.SetAgentB("push-objgrip-futureactual"))  # the same agent twice: both must agree
+        s.enqueue(cmd.SetGoal(np.array([1.3, 0.8, s.sim.low[2]])))
+        s.enqueue(cmd.SetSpeed(4.0))
+        s.enqueue(cmd.Play())
+        s.wait_idle()
+        assert s.compare is not None and s.rollout_b is not None
+        np.testing.assert_array_equal(s.rollout_b.poses, s.rollout.poses)  # same start seed and goal
+        np.testing.assert_allclose(s.compare.frame.position, (0.0, 1.6, 0.0))
+        assert wait_for(lambda: "Final:" in s.result.content, 30)
+        word = "success" if s.rollout.final_success else "failure"
+        assert f"A {word} · B {word}" in s.result.content
+        assert "B: push-objgrip-futureactual" in s.compare.label_b.text
+        s.enqueue(cmd.Evaluate(4))
+        s.wait_idle()
+        assert wait_for(lambda: s.last_evaluation is not None, 60)
+        ra, rb = s.last_evaluation
+        assert ra == rb and ra["episodes"] == 4
+        assert s.eval_bar.value == 100.0 and f"{ra['success_rate']:.2f}" in s.eval_md.content
+        s.enqueue(cmd.SetAgentB("(none)"))
+        s.wait_idle()
+        assert s.compare is None and s.rollout_b is None
+        s.enqueue(cmd.SetAgentB("pushandreach-all-futureactual"))  # another env's agent
+        s.wait_idle()
+        assert "Refused" in s.message.content and s.compare is None
+    finally:
+        s.close()

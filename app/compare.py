@@ -1,0 +1,70 @@
+"""Two agents of one env side by side: a second copy of the scene, and a paired evaluation.
+
+The paper's point is a comparison (OBJGRIP learns where OBJ does not), so the lab
+rolls a second agent out from the same start seed to the same goal and shows it in a
+copy of the scene beside the first, played by the same clock. `evaluate_pair` scores
+both on the same episodes (episode k is `reset(seed=seed + k)` for each).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from agent.evaluate import evaluate_policy
+from agent.policy import Policy
+from app.scene_cache import EnvScene
+from app.simulator import Rollout
+from scenes.markers import GoalMarkers
+from scenes.viser_scene import MujocoScene
+
+#: Where the second scene stands relative to the first (metres, world frame): beside
+#: it along y, which the default camera sees side by side.
+OFFSET = np.array([0.0, 1.6, 0.0])
+CAMERA = {"position": (2.95, 1.9, 1.45), "look_at": (1.3, 1.9, 0.425)}  # both tables, left of the GUI panel
+LABEL_HEIGHT = 1.25
+
+
+class CompareView:
+    """The second agent's copy of the scene in one client: bodies, goal markers, labels."""
+
+    def __init__(self, scene, env_scene: EnvScene, name_a: str, name_b: str, prefix: str = "/compare"):
+        self.scene = scene
+        self.frame = scene.add_frame(prefix, position=tuple(OFFSET), show_axes=False)
+        self.bodies = MujocoScene(
+            scene, env_scene.bodies, env_scene.look, prefix=f"{prefix}/mujoco", lit=False
+        )
+        self.markers = GoalMarkers(scene, prefix=f"{prefix}/markers")
+        self.label_a = scene.add_label("/compare_label_a", f"A: {name_a}", position=(1.3, 0.75, LABEL_HEIGHT))
+        self.label_b = scene.add_label(
+            f"{prefix}/label_b", f"B: {name_b}", position=(1.3, 0.75, LABEL_HEIGHT)
+        )
+
+    def remove(self) -> None:
+        self.bodies.remove()
+        for h in (self.label_a, self.label_b, self.frame):
+            h.remove()
+
+
+def verdicts(a: Rollout, b: Rollout, k: int) -> str:
+    """One line for frame k of both rollouts: each agent's step status, or its final verdict."""
+    last = len(a.success) - 1
+    if k == last:
+        word = {True: "success", False: "failure"}
+        return (
+            f"**Final: A {word[a.final_success]} · B {word[b.final_success]}** (step {last}, seed {a.seed})"
+        )
+    state = {True: "reached", False: "not reached"}
+    return f"Step {k}/{last}: A goal {state[bool(a.success[k])]} · B goal {state[bool(b.success[k])]}"
+
+
+def evaluate_pair(
+    a: Policy, b: Policy, episodes: int, seed: int, progress: Callable[[float], None]
+) -> tuple[dict, dict]:
+    """Coarse success of both agents on the same `episodes` episodes; progress in [0, 1]."""
+    if a.env != b.env:
+        raise ValueError(f"agents of different envs ({a.env}, {b.env}) cannot share episodes")
+    ra = evaluate_policy(a, episodes, seed, progress=lambda done: progress(0.5 * done / episodes))
+    rb = evaluate_policy(b, episodes, seed, progress=lambda done: progress(0.5 + 0.5 * done / episodes))
+    return ra, rb
