@@ -74,12 +74,38 @@ def load_policy(path: str | Path) -> Policy:
         raise ckpt.CheckpointError(
             f"{where}: dimensions ({obs_dim}, {goal_dim}) do not fit {space.env}/{space.name}"
         )
+    _check_actor_shapes(tensors, obs_dim + goal_dim, act_dim, hidden, layers, where)
     actor = Actor(obs_dim + goal_dim, act_dim, hidden, layers)
     ckpt.load_module("actor", actor, tensors, str(directory))
     obs_norm, goal_norm = Normalizer(obs_dim, clip), Normalizer(goal_dim, clip)
     ckpt.load_normalizer("obs_norm", obs_norm, tensors, str(directory))
     ckpt.load_normalizer("goal_norm", goal_norm, tensors, str(directory))
     return Policy(actor, obs_norm, goal_norm, space, meta)
+
+
+def _check_actor_shapes(
+    tensors: dict[str, np.ndarray], in_dim: int, act_dim: int, hidden: int, layers: int, where: str
+) -> None:
+    """The `actor.*` tensors must be the ones meta.json's sizes imply, checked before any network
+    is built: a meta.json claiming hidden=8192 beside small weights must not allocate that net.
+
+    The expected shapes come from an Actor on the meta device (no memory), so they follow
+    agent/networks.py.
+    """
+    with torch.device("meta"):
+        shapes = Actor(in_dim, act_dim, hidden, layers).state_dict()
+    expected = {f"actor.{k}": tuple(v.shape) for k, v in shapes.items()}
+    got = {k: tuple(v.shape) for k, v in tensors.items() if k.startswith("actor.")}
+    sizes = f"hidden={hidden}, layers={layers}, obs_dim+goal_dim={in_dim}, act_dim={act_dim}"
+    missing, unexpected = sorted(set(expected) - set(got)), sorted(set(got) - set(expected))
+    if missing or unexpected:
+        what = f"lacks {missing[0]}" if missing else f"holds {unexpected[0]}, which they do not use"
+        raise ckpt.CheckpointError(f"{where}: {sizes} do not fit {ckpt.WEIGHTS}: it {what}")
+    for name, shape in expected.items():
+        if got[name] != shape:
+            raise ckpt.CheckpointError(
+                f"{where}: {sizes} need {name} of shape {shape}, {ckpt.WEIGHTS} holds {got[name]}"
+            )
 
 
 def _field(meta: dict, name: str, kind: type, where: str):

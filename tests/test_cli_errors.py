@@ -1,0 +1,192 @@
+"""Bad command-line input: one `error: ...` line on stderr and exit status 2, never a traceback."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+import agent.policy
+from app.cli import main
+from tests.conftest import REPO
+
+SHIPPED = REPO / "checkpoints" / "push-objgrip-futureactual"
+GROUP = {"env": "push", "goal": "obj", "relabel": "future", "seed": 0, "episodes": 5}
+
+
+def spec(tmp_path, content):
+    """A sweep spec file holding `content` (JSON-encoded unless it is text or bytes already)."""
+    path = tmp_path / "spec.json"
+    if isinstance(content, bytes):
+        path.write_bytes(content)
+    else:
+        path.write_text(content if isinstance(content, str) else json.dumps(content))
+    return ["sweep", str(path)]
+
+
+def top_spec(tmp_path, **keys):
+    """A spec with its output in tmp_path, `keys` added or replacing "out"/"groups" (None: left out)."""
+    content = {"out": str(tmp_path / "out"), "groups": [GROUP], **keys}
+    return spec(tmp_path, {k: v for k, v in content.items() if v is not None})
+
+
+def group_spec(tmp_path, **changes):
+    return top_spec(tmp_path, groups=[{**GROUP, **changes}])
+
+
+def run_dir(tmp_path, config=None, metrics=None, name="run"):
+    """A run directory with the shipped agent's files, `config`/`metrics` replacing them (None: absent)."""
+    d = tmp_path / name
+    d.mkdir()
+    for file, text in (("config.json", config), ("metrics.jsonl", metrics)):
+        if text is not None:
+            (d / file).write_text(text if text != "shipped" else (SHIPPED / file).read_text())
+    return d
+
+
+def plot(tmp_path, *runs):
+    return ["plot", *map(str, runs), "--out", str(tmp_path / "fig.png")]
+
+
+def checkpoint(tmp_path, **meta_changes):
+    """A copy of the shipped checkpoint whose meta.json has `meta_changes` (weights untouched)."""
+    d = tmp_path / "ckpt"
+    shutil.copytree(SHIPPED, d)
+    meta = json.loads((d / "meta.json").read_text())
+    (d / "meta.json").write_text(json.dumps({**meta, **meta_changes}))
+    return d
+
+
+def damaged_meta(tmp_path):
+    d = checkpoint(tmp_path)
+    (d / "meta.json").write_text("{not json")
+    return d
+
+
+CASES = {
+    # protoge sweep SPEC
+    "sweep-missing-file": (lambda t: ["sweep", str(t / "nope.json")], "no such file"),
+    "sweep-not-json": (lambda t: spec(t, "{'out': 1"), "not a JSON"),
+    "sweep-not-utf8": (lambda t: spec(t, b"\xff\xfe{}"), "UTF-8"),
+    "sweep-nested-too-deeply": (lambda t: spec(t, "[" * 100_000), "nested"),
+    "sweep-a-list": (lambda t: spec(t, [GROUP]), "object"),
+    "sweep-no-out": (lambda t: top_spec(t, out=None), "out"),
+    "sweep-no-groups": (lambda t: top_spec(t, groups=None), "groups"),
+    "sweep-groups-not-a-list": (lambda t: top_spec(t, groups=GROUP), "groups"),
+    "sweep-group-not-an-object": (lambda t: top_spec(t, groups=[3]), "object"),
+    "sweep-unknown-key": (lambda t: group_spec(t, sed=1), "sed"),
+    "sweep-unknown-top-level-key": (lambda t: top_spec(t, x=1), "unknown"),
+    "sweep-seed-not-int": (lambda t: group_spec(t, seed="x"), "seed"),
+    "sweep-negative-episodes": (lambda t: group_spec(t, episodes=-3), "episodes"),
+    "sweep-empty-axis": (lambda t: group_spec(t, seed=[]), "empty"),
+    "sweep-unknown-env": (lambda t: group_spec(t, env="nope"), "unknown env"),
+    "sweep-unknown-goal-space": (lambda t: group_spec(t, goal="nope"), "goal space"),
+    "sweep-unknown-override": (lambda t: group_spec(t, overrides={"hiden": 16}), "hiden"),
+    "sweep-override-wrong-type": (lambda t: group_spec(t, overrides={"hidden": "x"}), "hidden"),
+    "sweep-overrides-not-object": (lambda t: group_spec(t, overrides=[1]), "overrides"),
+    "sweep-duplicate-run": (lambda t: group_spec(t, seed=[0, 0]), "twice"),
+    "sweep-out-not-string": (lambda t: top_spec(t, out=5), "out"),
+    # protoge plot RUN... --out X.png
+    "plot-missing-path": (lambda t: plot(t, t / "nope"), "no such file"),
+    "plot-run-without-config": (lambda t: plot(t, run_dir(t, None, "shipped")), "config.json"),
+    "plot-config-not-json": (lambda t: plot(t, run_dir(t, "{oops", "shipped")), "not JSON"),
+    "plot-config-not-object": (lambda t: plot(t, run_dir(t, "[1, 2]", "shipped")), "not an object"),
+    "plot-config-without-env": (lambda t: plot(t, run_dir(t, '{"goal": "obj"}', "shipped")), "env"),
+    "plot-config-unknown-env": (
+        lambda t: plot(t, run_dir(t, '{"env": "x", "goal": "obj", "relabel": "future"}', "shipped")),
+        "unknown env",
+    ),
+    "plot-metrics-without-usable-line": (
+        lambda t: plot(t, run_dir(t, "shipped", 'junk\n[1]\n{"episodes": 5}\n{"test_success": 1}\n')),
+        "metrics.jsonl",
+    ),
+    "plot-nothing-evaluated": (lambda t: plot(t, run_dir(t, "shipped", None)), "nothing to plot"),
+    # protoge eval PATH
+    "eval-missing-path": (lambda t: ["eval", str(t / "nope")], "no such file"),
+    "eval-not-a-checkpoint": (lambda t: ["eval", str(run_dir(t))], "not a checkpoint"),
+    "eval-meta-not-json": (lambda t: ["eval", str(damaged_meta(t))], "not valid JSON"),
+    "eval-hidden-beyond-weights": (lambda t: ["eval", str(checkpoint(t, hidden=8192))], "hidden=8192"),
+    "eval-layers-beyond-weights": (lambda t: ["eval", str(checkpoint(t, layers=5))], "layers=5"),
+    "eval-act-dim-beyond-weights": (lambda t: ["eval", str(checkpoint(t, act_dim=7))], "act_dim=7"),
+    # protoge train
+    "train-unknown-device": (
+        lambda t: ["train", "--device", "nonsense", "--episodes", "1", "--out", str(t / "r")],
+        "device",
+    ),
+    "train-resume-with-init": (
+        lambda t: ["train", "--resume", str(t / "r"), "--init", str(SHIPPED)],
+        "--init",
+    ),
+}
+
+
+def one_error_line(err: str, word: str) -> str:
+    lines = err.splitlines()
+    assert "Traceback" not in err, err
+    assert len(lines) == 1 and lines[0].startswith("error: ") and lines[0] != "error: ", err
+    assert word.lower() in lines[0].lower(), err
+    return lines[0]
+
+
+@pytest.fixture(autouse=True)
+def no_sweep_runs(monkeypatch):
+    """A spec that is wrongly accepted fails here instead of training in the test."""
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("load_spec accepted a bad spec")
+
+    monkeypatch.setattr("app.sweep.run_sweep", refuse)
+
+
+@pytest.mark.parametrize("case", CASES, ids=str)
+def test_bad_input_gives_one_error_line_and_exit_2(case, tmp_path, capsys):
+    make_argv, word = CASES[case]
+    argv = make_argv(tmp_path)
+    capsys.readouterr()
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    one_error_line(err, word)
+    assert out == ""
+
+
+def test_metrics_lines_that_are_not_evaluations_are_skipped(tmp_path, capsys):
+    good = (SHIPPED / "metrics.jsonl").read_text()
+    run = run_dir(tmp_path, "shipped", 'junk\n[1]\n{"episodes": 5}\n' + good + '{"test_success": 1}\n{"epi')
+    assert main(plot(tmp_path, run)) == 0
+    curves = json.loads(capsys.readouterr().out)["curves"]
+    assert curves["push OBJGRIP-fa"]["seeds"] == 1
+    assert (tmp_path / "fig.png").stat().st_size > 1000
+
+
+def test_eval_checks_sizes_against_the_weights_before_building_the_net(tmp_path, capsys, monkeypatch):
+    built = []
+
+    class RecordingActor(agent.policy.Actor):
+        def __init__(self, in_dim, act_dim, hidden=512, layers=3):
+            super().__init__(in_dim, act_dim, hidden, layers)
+            built.append((hidden, next(self.parameters()).device.type))
+
+    monkeypatch.setattr(agent.policy, "Actor", RecordingActor)
+    assert main(["eval", str(checkpoint(tmp_path, hidden=8192))]) == 2
+    line = one_error_line(capsys.readouterr().err, "actor.net.0.weight")
+    assert "(8192, 31)" in line and "(256, 31)" in line
+    assert built == [(8192, "meta")]  # shapes only: no 8192-wide net in memory
+
+
+@pytest.mark.parametrize(
+    "case", ["sweep-a-list", "plot-config-not-json", "eval-hidden-beyond-weights"], ids=str
+)
+def test_the_real_entry_point_prints_only_the_error(case, tmp_path):
+    # In-process calls miss what imports and interpreter shutdown print; one real process per command.
+    make_argv, word = CASES[case]
+    proc = subprocess.run(
+        [sys.executable, "-m", "app.cli", *make_argv(tmp_path)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2, proc.stderr
+    one_error_line(proc.stderr, word)
+    assert proc.stdout == ""
