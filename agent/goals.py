@@ -77,6 +77,30 @@ class Criterion:
     threshold: float
 
 
+#: Names of goal parts that the lab draws (the others it lists as text).
+OBJECT_PART, GRIPPER_PART = "object", "gripper"
+#: What each observation slice means as a goal part (ALL names all of them).
+_OBS_PARTS = (
+    (GRIP, GRIPPER_PART),
+    (OBJECT, OBJECT_PART),
+    (REL, "object - gripper"),
+    (GRIPPER_STATE, "fingers"),
+    (OBJECT_ROT, "rotation"),
+    (OBJECT_VELP, "object velocity"),
+    (OBJECT_VELR, "object spin"),
+    (GRIP_VELP, "gripper velocity"),
+    (GRIPPER_VEL, "finger velocity"),
+)
+
+
+@dataclass(frozen=True)
+class Part:
+    """A named piece of a goal vector: which of its dims mean what."""
+
+    name: str
+    dims: tuple[int, ...]
+
+
 @dataclass(frozen=True, eq=False)
 class GoalSpace:
     """A goal space of one env: `achieved`, `success`, `reward` and the Protoge map."""
@@ -93,6 +117,28 @@ class GoalSpace:
     @property
     def dim(self) -> int:
         return len(self.achieved_index)
+
+    @property
+    def parts(self) -> tuple[Part, ...]:
+        """The goal's named parts, in goal order, derived from which observation dims it holds.
+
+        So the lab and the markers ask for "the gripper target" instead of slicing
+        `g[3:6]` or guessing the space from its name or size.
+        """
+        out = []
+        for obs_slice, name in _OBS_PARTS:
+            lo, hi = obs_slice.start, obs_slice.stop
+            dims = tuple(i for i, o in enumerate(self.achieved_index) if lo <= o < hi)
+            if dims:
+                out.append(Part(name, dims))
+        return tuple(sorted(out, key=lambda p: p.dims[0]))
+
+    def part(self, goal: np.ndarray, name: str) -> np.ndarray | None:
+        """The `name` part of goal(s) (..., dim), or None when this space has no such part."""
+        for p in self.parts:
+            if p.name == name:
+                return np.asarray(goal)[..., list(p.dims)]
+        return None
 
     @property
     def obs_dim(self) -> int:

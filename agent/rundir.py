@@ -89,7 +89,7 @@ def read_json_object(path: Path) -> dict[str, Any]:
         return {}
     try:
         value = json.loads(data)
-    except (ValueError, UnicodeDecodeError):
+    except (ValueError, UnicodeDecodeError, RecursionError):
         raise UnreadableFile(f"{path.name}: not JSON (being written, or damaged)") from None
     if not isinstance(value, dict):
         raise UnreadableFile(f"{path.name}: a JSON {type(value).__name__}, not an object")
@@ -106,7 +106,7 @@ def read_metrics(path: Path) -> list[dict[str, Any]]:
     for line in data.decode("utf-8", "replace").splitlines():
         try:
             m = json.loads(line)
-        except ValueError:
+        except (ValueError, RecursionError):
             continue  # the line being written right now, or the cut first line of a tail
         if (
             isinstance(m, dict)

@@ -20,6 +20,14 @@ OVERRIDABLE = [
 ]
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a bad command line is one line too: `error: ...`, exit 2."""
+
+    def error(self, message: str):  # type: ignore[override]
+        print(f"error: {self.prog}: {message} (see {self.prog} --help)", file=sys.stderr)
+        raise SystemExit(2)
+
+
 def _bool(text: str) -> bool:
     """`--overlap true|false`: argparse's `type=bool` would read "false" as True."""
     if text.lower() in ("1", "true", "yes", "on"):
@@ -206,8 +214,8 @@ def _lab(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="protoge", description=__doc__)
-    sub = parser.add_subparsers(dest="cmd", required=True)
+    parser = _Parser(prog="protoge", description=__doc__)
+    sub = parser.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
     _add_train(sub)
     p = sub.add_parser("eval", help="coarse-space success of a checkpoint on the unmodified env")
     p.add_argument("path", type=Path, help="run directory or checkpoint directory")

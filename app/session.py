@@ -19,7 +19,7 @@ import numpy as np
 import viser
 
 from agent.checkpoint import CheckpointError
-from agent.goals import ENVS, coarse_space_name, goal_space
+from agent.goals import ENVS, OBJECT_PART, coarse_space_name, goal_space
 from agent.policy import Policy, load_policy
 from app import commands as cmd
 from app.compare import CAMERA as COMPARE_CAMERA
@@ -336,8 +336,11 @@ class Session:
     def _set_goal(self, goal: np.ndarray) -> None:
         assert self.sim is not None
         g = np.asarray(goal, dtype=np.float64).reshape(-1)
-        if self.sim.coarse.dim == 6 and g.shape == (3,):  # PushAndReach: keep the gripper target
-            g = np.concatenate([g, self.sim.goal[3:]])
+        coarse = self.sim.coarse
+        if g.shape == (3,) and coarse.dim > 3:  # a point for the object part; keep the rest (PushAndReach)
+            full = self.sim.goal.copy()
+            full[list(next(p for p in coarse.parts if p.name == OBJECT_PART).dims)] = g
+            g = full
         self.sim.set_goal(g)
         self._goal_changed()
 
@@ -382,9 +385,10 @@ class Session:
             else goal_space(self.sim.env_name, coarse_space_name(self.sim.env_name))
         )
         fine = space.protoge(goal)
-        self.markers.show_goal(space, goal, fine)
+        self.markers.show_goal(space, self.sim.coarse, goal, fine)
         if self.compare is not None and self.policy_b is not None:
-            self.compare.markers.show_goal(self.policy_b.space, goal, self.policy_b.space.protoge(goal))
+            b = self.policy_b.space
+            self.compare.markers.show_goal(b, self.sim.coarse, goal, b.protoge(goal))
         text = "goal " + np.array2string(goal, precision=3)
         if self.policy is not None and space.name != coarse_space_name(space.env):
             text += f" → Protoge ({space.label()}) " + np.array2string(

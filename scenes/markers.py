@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.goals import COARSE_THRESHOLD, GRIP, GoalSpace
+from agent.goals import COARSE_THRESHOLD, GRIPPER_PART, OBJECT_PART, GoalSpace
 
 GOAL_COLOR = (230, 40, 40)
 GHOST_COLOR = (40, 200, 90)
@@ -110,29 +110,24 @@ class GoalRegion:
 
 
 def protoge_positions(space: GoalSpace, fine_goal: np.ndarray) -> dict[str, np.ndarray]:
-    """Where a fine goal puts the object and the gripper (world positions)."""
+    """Where a goal puts the object and the gripper (world positions), by the space's parts."""
     g = np.asarray(fine_goal, dtype=np.float64)
-    if space.name == "all":
-        return {"object": g[3:6], "gripper": g[GRIP]}
-    if space.name == "objgrip":
-        return {"object": g[0:3], "gripper": g[3:6]}
-    if space.env == "reach":
-        return {"gripper": g[0:3]}
-    return {"object": g[0:3]}
+    out = {}
+    for name in (OBJECT_PART, GRIPPER_PART):
+        v = space.part(g, name)
+        if v is not None:
+            out[name] = v
+    return out
 
 
 def protoge_readout(space: GoalSpace, fine_goal: np.ndarray) -> str:
-    """Text for the dims of an ALL Protoge that positions cannot show."""
-    if space.name != "all":
-        return ""
+    """Text for the parts of a Protoge that positions cannot show (ALL's other dims)."""
     g = np.asarray(fine_goal)
-    parts = [
-        ("object - gripper", g[6:9]),
-        ("fingers", g[9:11]),
-        ("rotation", g[11:14]),
-        ("velocities", g[14:25]),
-    ]
-    return "; ".join(f"{name} = {np.array2string(v, precision=3, suppress_small=True)}" for name, v in parts)
+    return "; ".join(
+        f"{p.name} = {np.array2string(g[list(p.dims)], precision=3, suppress_small=True)}"
+        for p in space.parts
+        if p.name not in (OBJECT_PART, GRIPPER_PART)
+    )
 
 
 class GoalMarkers:
@@ -171,22 +166,28 @@ class GoalMarkers:
         self.readout = scene.add_label(f"{prefix}/readout", "", visible=False)
         self.path = None
 
-    def show_goal(self, space: GoalSpace, coarse_goal: np.ndarray, fine_goal: np.ndarray) -> None:
-        c = np.asarray(coarse_goal, dtype=np.float64)
-        self.goal.position = tuple(c[:3])
+    def show_goal(
+        self, space: GoalSpace, coarse_space: GoalSpace, coarse_goal: np.ndarray, fine_goal: np.ndarray
+    ) -> None:
+        """Red ball: the coarse goal's object part (Reach: its gripper part); green ball: a
+        coarse gripper target beside an object one (PushAndReach); ghost: the gripper
+        target a Protoge adds; label: the Protoge's other parts."""
+        coarse = protoge_positions(coarse_space, coarse_goal)
+        both = OBJECT_PART in coarse and GRIPPER_PART in coarse
+        self.goal.position = tuple(coarse.get(OBJECT_PART, coarse.get(GRIPPER_PART)))
         self.goal.visible = True
-        self.goal2.visible = c.shape[0] == 6  # PushAndReach: the gripper target
-        if c.shape[0] == 6:
-            self.goal2.position = tuple(c[3:6])
-        pos = protoge_positions(space, fine_goal)
-        self.ghost.visible = "gripper" in pos and space.name != "grip"
+        self.goal2.visible = both
+        if both:
+            self.goal2.position = tuple(coarse[GRIPPER_PART])
+        fine = protoge_positions(space, fine_goal)
+        self.ghost.visible = GRIPPER_PART in fine and GRIPPER_PART not in coarse
         if self.ghost.visible:
-            self.ghost.position = tuple(pos["gripper"])
+            self.ghost.position = tuple(fine[GRIPPER_PART])
         text = protoge_readout(space, fine_goal)
         self.readout.visible = bool(text)
         if text:
-            self.readout.text = "Protoge (ALL): " + text
-            self.readout.position = tuple(c[:3] + np.array([0.0, 0.0, 0.15]))
+            self.readout.text = f"Protoge ({space.label()}): " + text
+            self.readout.position = tuple(np.asarray(self.goal.position) + np.array([0.0, 0.0, 0.15]))
 
     def show_achieved(self, position: np.ndarray) -> None:
         self.achieved.position = tuple(np.asarray(position, dtype=np.float64))

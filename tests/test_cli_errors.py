@@ -150,6 +150,24 @@ def test_bad_input_gives_one_error_line_and_exit_2(case, tmp_path, capsys):
     assert out == ""
 
 
+@pytest.mark.parametrize(
+    "argv, word",
+    [
+        (["bogus"], "invalid choice"),
+        (["train", "--out"], "expected one argument"),
+        (["train", "--episodes", "many"], "invalid int"),
+        (["train", "--overlap", "maybe"], "true or false"),
+        (["eval"], "required"),
+    ],
+)
+def test_a_bad_command_line_is_one_line_too(argv, word, capsys):
+    """argparse's own errors: one `error:` line and exit 2, not usage text plus an error."""
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    one_error_line(capsys.readouterr().err, word)
+
+
 def test_metrics_lines_that_are_not_evaluations_are_skipped(tmp_path, capsys):
     good = (SHIPPED / "metrics.jsonl").read_text()
     run = run_dir(tmp_path, "shipped", 'junk\n[1]\n{"episodes": 5}\n' + good + '{"test_success": 1}\n{"epi')

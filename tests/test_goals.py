@@ -160,3 +160,18 @@ def test_bad_shapes_and_nan_are_refused():
         s.success(np.zeros((3, 6)), np.zeros((2, 6)))
     with pytest.raises(ValueError, match=r"expected shape"):
         s.success(np.zeros((2, 2, 6)), np.zeros((2, 2, 6)))
+
+
+def test_goal_spaces_name_their_parts():
+    """The lab finds "the gripper target" by name, never by slicing a literal range."""
+    g = np.arange(25.0)
+    al = goal_space("push", "all")
+    np.testing.assert_array_equal(al.part(g, "gripper"), g[0:3])
+    np.testing.assert_array_equal(al.part(g, "object"), g[3:6])
+    assert [p.name for p in al.parts][:4] == ["gripper", "object", "object - gripper", "fingers"]
+    assert sum(len(p.dims) for p in al.parts) == 25
+    og = goal_space("push", "objgrip")
+    np.testing.assert_array_equal(og.part(g[:6], "gripper"), g[3:6])
+    assert goal_space("push", "obj").part(g[:3], "gripper") is None
+    par = goal_space("pushandreach", "objgrip")
+    assert [p.name for p in par.parts] == ["object", "gripper"]

@@ -112,7 +112,9 @@ def test_protoge_positions_and_readout():
     pos = protoge_positions(al, al.protoge(g))
     np.testing.assert_allclose(pos["object"], g)
     np.testing.assert_allclose(pos["gripper"], g + [0, 0, 0.05])
-    assert "velocities" in protoge_readout(al, al.protoge(g))
+    readout = protoge_readout(al, al.protoge(g))
+    for part in ("object - gripper", "fingers", "rotation", "object velocity", "gripper velocity"):
+        assert part in readout
     assert protoge_readout(og, og.protoge(g)) == ""
 
 
@@ -122,7 +124,7 @@ def test_markers_sit_at_the_goal_and_the_protoge():
         m = GoalMarkers(server.scene)
         space = goal_space("push", "objgrip")
         g = np.array([1.35, 0.8, 0.425])
-        m.show_goal(space, g, space.protoge(g))
+        m.show_goal(space, goal_space("push", "obj"), g, space.protoge(g))
         assert m.goal.visible and m.ghost.visible and not m.goal2.visible
         np.testing.assert_allclose(m.goal.position, g)
         np.testing.assert_allclose(m.ghost.position, g + [0, 0, 0.05])
@@ -132,9 +134,13 @@ def test_markers_sit_at_the_goal_and_the_protoge():
         assert m.path is None
         par = goal_space("pushandreach", "objgrip")
         g6 = np.array([1.35, 0.8, 0.425, 1.3, 0.7, 0.6])
-        m.show_goal(par, g6, par.protoge(g6))
-        assert m.goal2.visible
+        m.show_goal(par, par, g6, par.protoge(g6))
+        assert m.goal2.visible and not m.ghost.visible  # the coarse goal has its own gripper target
         np.testing.assert_allclose(m.goal2.position, g6[3:])
+        reach = goal_space("reach", "grip")
+        m.show_goal(reach, reach, g, g)  # Reach: the red ball is the gripper's target
+        np.testing.assert_allclose(m.goal.position, g)
+        assert not m.goal2.visible and not m.ghost.visible and not m.readout.visible
     finally:
         server.stop()
 
