@@ -7,13 +7,13 @@ turns them into floats when it logs.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 
 import numpy as np
 import torch
 from torch import nn
 
+from agent import acting
 from agent.config import TrainConfig
 from agent.networks import Actor, Critic
 from agent.normalizer import Normalizer
@@ -56,44 +56,19 @@ class DDPG:
         self.compute_dtype = torch.bfloat16 if cfg.amp == "bf16" else torch.float32
         self.working = {name: WorkingParams(net, self.compute_dtype) for name, net in self.modules().items()}
         self.updates = 0
-        self._norm_cache: tuple[int, torch.Tensor, torch.Tensor] | None = None
+        self.input_norm = acting.InputNorm(obs_norm, goal_norm, cfg.clip_obs, self.device)
 
-    # -- inputs -------------------------------------------------------------
-    def _norm_params(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """(mean, 1/std) over [obs, goal], rebuilt only when the stats changed."""
-        key = int(self.obs_norm.count + self.goal_norm.count)
-        if self._norm_cache is None or self._norm_cache[0] != key:
-            mean = np.concatenate([self.obs_norm.mean, self.goal_norm.mean])
-            std = np.concatenate([self.obs_norm.std, self.goal_norm.std])
-            self._norm_cache = (
-                key,
-                torch.as_tensor(mean, dtype=torch.float32, device=self.device),
-                torch.as_tensor(1.0 / std, dtype=torch.float32, device=self.device),
-            )
-        return self._norm_cache[1], self._norm_cache[2]
-
+    # -- inputs and acting (agent.acting: the one path every caller acts through) --
     def inputs(self, obs: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-        mean, inv = self._norm_params()
-        clip = self.cfg.clip_obs
-        return ((torch.cat([obs, goal], dim=-1) - mean) * inv).clamp_(-clip, clip)
-
-    def autocast(self) -> contextlib.AbstractContextManager:
-        if self.cfg.amp == "bf16":
-            return torch.autocast(self.device.type, dtype=torch.bfloat16)
-        return contextlib.nullcontext()
+        return self.input_norm(obs, goal)
 
     def prepare(self) -> None:
         """Build the input-normalization tensors now, before two threads read them."""
-        self._norm_params()
+        self.input_norm.tensors()
 
-    @torch.no_grad()
     def act(self, obs: np.ndarray, goal: np.ndarray, actor: nn.Module | None = None) -> np.ndarray:
         """Deterministic actions (N, act_dim) of `actor` (default: the learning one)."""
-        o = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
-        g = torch.as_tensor(goal, dtype=torch.float32, device=self.device)
-        with self.autocast():
-            a = (actor or self.actor)(self.inputs(o, g))
-        return a.float().cpu().numpy()
+        return acting.act(actor or self.actor, self.input_norm, self.cfg.amp, obs, goal)
 
     # -- learning -----------------------------------------------------------
     def to_tensors(self, batch: Batch) -> tuple[torch.Tensor, ...]:

@@ -30,6 +30,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from agent import acting  # noqa: E402
 from agent.config import TrainConfig, paper  # noqa: E402
 from agent.ddpg import DDPG  # noqa: E402
 from agent.relabel import Batch, sample_batch  # noqa: E402
@@ -91,7 +92,11 @@ def autocast_update(agent: DDPG, batch: Batch) -> float:
     The bench's "autocast" row, and the oracle that tests/test_precision.py holds the
     working-copy update to, bit for bit.
     """
-    cfg, cast = agent.cfg, agent.autocast
+    cfg = agent.cfg
+
+    def cast():
+        return acting.precision(cfg.amp, agent.device)
+
     obs, goal, act, reward, next_obs = agent.to_tensors(batch)
     x, x_next = agent.inputs(obs, goal), agent.inputs(next_obs, goal)
     with torch.no_grad(), cast():

@@ -59,7 +59,7 @@ def test_checkpoint_round_trip_gives_the_same_actions(trained_run):
     t2.load_resume()
     fine_goal = t2.space.protoge(obs["desired_goal"])
     a_agent = t2.agent.act(obs["observation"][None], fine_goal[None])[0]
-    np.testing.assert_allclose(policy(obs), a_agent, atol=1e-5)  # float64 vs float32 normalizing
+    np.testing.assert_array_equal(policy(obs), a_agent)  # one acting path (agent.acting)
     batched = {k: np.stack([obs[k], obs[k]]) for k in ("observation", "desired_goal")}
     assert policy(batched).shape == (2, 4)
     # It drives the unmodified gymnasium env directly.
@@ -202,6 +202,8 @@ def test_nan_losses_stop_the_run_and_keep_the_last_good_checkpoint(tmp_path):
     meta = json.loads((tmp_path / "nan" / "checkpoint" / "meta.json").read_text())
     assert meta["episodes"] == 4
     load_policy(tmp_path / "nan")  # still a good checkpoint
+    progress = json.loads((tmp_path / "nan" / "progress.json").read_text())
+    assert progress["status"] == "failed" and "critic_loss became nan" in progress["error"]
 
 
 def test_nan_observations_stop_the_run(tmp_path, monkeypatch):
@@ -215,3 +217,40 @@ def test_nan_observations_stop_the_run(tmp_path, monkeypatch):
     with pytest.raises(TrainingError, match="NaN or Inf in observations"):
         t.run()
     assert not (tmp_path / "nanobs" / "checkpoint").exists()
+
+
+def test_a_bf16_runs_own_evaluation_and_protoge_eval_agree_action_for_action(tmp_path):
+    """Training evaluation and `protoge eval` of the checkpoint act through agent.acting."""
+    from agent.train import EVAL_SEED_BASE
+
+    run = tmp_path / "bf16"
+    t = Trainer(tiny("push", "objgrip", amp="bf16"), run)
+    last = t.run()
+    policy = load_policy(run)
+    assert policy.amp == "bf16"
+    n = t.cfg.eval_episodes
+    seed = EVAL_SEED_BASE + (t.evals - 1) * n  # the seeds of the run's last evaluation
+    ours = evaluate_policy(policy, episodes=n, seed=seed, n_envs=len(t.eval_envs))
+    assert ours["success_rate"] == last["test_success"]
+    assert ours["final_distance"] == last["test_final_distance"]
+    env = make_env("push")
+    obs, _ = env.reset(seed=seed)
+    for _ in range(20):
+        a = policy(obs)
+        np.testing.assert_array_equal(
+            a, t.agent.act(obs["observation"][None], policy.protoge(obs["desired_goal"])[None])[0]
+        )
+        obs, *_ = env.step(a)
+
+
+def test_value_map_is_batched_and_in_the_critics_range(trained_run):
+    policy = load_policy(trained_run)
+    env = make_env("push")
+    obs, _ = env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    goals = obs["desired_goal"] + rng.uniform(-0.1, 0.1, (16, 3)) * [1, 1, 0]
+    batched = policy.value(obs["observation"], goals)
+    one_by_one = np.array([policy.value(obs["observation"], g[None])[0] for g in goals])
+    np.testing.assert_allclose(batched, one_by_one, rtol=1e-5, atol=1e-5)
+    assert batched.shape == (16,) and np.all(batched <= 0) and np.all(batched >= -1 / (1 - policy.gamma))
+    np.testing.assert_allclose(policy.steps_to_go(np.array([0.0, -1.0])), [0.0, 1.0], atol=1e-9)
