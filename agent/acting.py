@@ -45,8 +45,8 @@ class InputNorm:
         return ((torch.cat([obs, goal], dim=-1) - mean) * inv).clamp_(-self.clip, self.clip)
 
     def of_arrays(self, obs: np.ndarray, goal: np.ndarray) -> torch.Tensor:
-        o = torch.as_tensor(np.asarray(obs), dtype=torch.float32, device=self.device)
-        g = torch.as_tensor(np.asarray(goal), dtype=torch.float32, device=self.device)
+        o = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).to(self.device)
+        g = torch.from_numpy(np.ascontiguousarray(goal, dtype=np.float32)).to(self.device)
         return self(o, g)
 
 

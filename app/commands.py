@@ -95,6 +95,11 @@ class Evaluate:
 
 
 @dataclass(frozen=True)
+class ShowValueMap:
+    show: bool
+
+
+@dataclass(frozen=True)
 class RefreshAgents:
     """A job finished: offer its agent without disturbing the current choice."""
 

@@ -30,6 +30,7 @@ from app.markdown import escape
 from app.playback import FPS, SPEED_RANGE, Playback
 from app.scene_cache import SceneCache
 from app.simulator import GoalError, Rollout, Simulator
+from app.value_map import ValueMap, value_map
 from app.widgets import finite_number, on_user_update, whole_number
 from scenes.markers import GoalMarkers, GoalRegion
 from scenes.viser_scene import MujocoScene
@@ -37,6 +38,7 @@ from scenes.viser_scene import MujocoScene
 log = logging.getLogger("protoge.lab")
 CAMERA = {"position": (2.15, 0.05, 1.05), "look_at": (1.3, 0.75, 0.425)}
 MAX_SEED = 2**31 - 1
+VALUE_MAP_CELLS = 24
 GOAL_LIMIT = 100.0  # metres: anything beyond is a typing error, refused before the range check
 
 
@@ -71,6 +73,9 @@ class Session:
         self.name_b: str | None = None
         self.rollout_b: Rollout | None = None
         self.evaluation: threading.Thread | None = None
+        self.value_shown = False
+        self.value_layer = None
+        self.value_map: ValueMap | None = None
         self.last_evaluation: tuple[dict, dict] | None = None
         self.rng = np.random.default_rng()
         tabs = client.gui.add_tab_group()
@@ -128,6 +133,12 @@ class Session:
                 "Speed", min=SPEED_RANGE[0], max=SPEED_RANGE[1], step=0.1, initial_value=1.0
             )
             self.result = gui.add_markdown("Result: no rollout yet")
+        with gui.add_folder("Value map", expand_by_default=False):
+            self.value_cb = gui.add_checkbox("Show the critic's value map", initial_value=False)
+            self.value_md = gui.add_markdown(
+                "For the current start state, the agent's value of each goal in the red range: "
+                "V(s0, g) = Q(s0, pi(s0, protoge(g)), protoge(g)). Click the map to set a goal."
+            )
 
         on_user_update(self.env_dd, lambda v: self._user(lambda: cmd.LoadEnv(_env_name(v))))
         on_user_update(self.agent_dd, lambda v: self._user(lambda: cmd.LoadAgent(str(v))))
@@ -141,6 +152,7 @@ class Session:
         on_user_update(
             self.speed, lambda v: self._user(lambda: cmd.SetSpeed(finite_number(v, "Speed", *SPEED_RANGE)))
         )
+        on_user_update(self.value_cb, lambda v: self.enqueue(cmd.ShowValueMap(bool(v))))
         self.set_goal_btn.on_click(lambda _: self._user(lambda: cmd.SetGoal(self._typed_goal())))
         self.random_btn.on_click(lambda _: self.enqueue(cmd.RandomGoal()))
         self.reset_btn.on_click(lambda _: self.enqueue(cmd.Reset(None)))
@@ -249,6 +261,7 @@ class Session:
             cmd.SetSpeed: lambda c: setattr(self.playback, "speed", c.speed),
             cmd.RefreshAgents: lambda c: self._refresh_agents(),
             cmd.SetAgentB: lambda c: self._set_agent_b(c.name),
+            cmd.ShowValueMap: self._show_value_map,
             cmd.Evaluate: lambda c: self._evaluate(c.episodes),
         }
 
@@ -317,6 +330,7 @@ class Session:
         self.space_md.content = f"Goal space: **{label}**, relabel {policy.meta.get('relabel', '?')}"
         if self.sim is not None:
             self._show_goal()
+            self._refresh_value_map()
 
     def _reset(self, seed: int | None, force: bool = False) -> None:
         """New start state. `None` draws a seed and shows it in the seed box."""
@@ -332,6 +346,7 @@ class Session:
         self._set_poses(self.sim.start_poses())
         self.result.content = f"Result: no rollout yet (start seed {seed})"
         self._show_goal()
+        self._refresh_value_map()
 
     def _set_goal(self, goal: np.ndarray) -> None:
         assert self.sim is not None
@@ -356,6 +371,7 @@ class Session:
     def _set_height(self, c: cmd.SetHeight) -> None:
         self.click_height = c.height
         self.region.show_height(c.height)
+        self._refresh_value_map()
 
     def _random_goal(self) -> None:
         assert self.sim is not None
@@ -437,6 +453,42 @@ class Session:
             self.compare.markers.show_achieved(rb.object_path[k])
             text = verdicts(r, rb, k)
         self.result.content = text
+
+    def _show_value_map(self, c: cmd.ShowValueMap) -> None:
+        self.value_shown = c.show
+        self._refresh_value_map()
+
+    def _refresh_value_map(self) -> None:
+        """Recompute the heat-map for the current start, agent and height (one batched pass)."""
+        if self.value_layer is not None:
+            self.value_layer.remove()
+            self.value_layer, self.value_map = None, None
+        if not self.value_shown or self.sim is None:
+            return
+        if self.policy is None or self.policy.critic is None:
+            self.value_md.content = "No value map: no agent, or its checkpoint holds no critic."
+            return
+        z = float(self.sim.low[2]) + (self.click_height if self.sim.env_name == "pickandplace" else 0.0)
+        vm = value_map(self.policy, self.sim, n=VALUE_MAP_CELLS, z=z)
+        low, high = self.sim.low, self.sim.high
+        self.value_layer = self.client.scene.add_image(
+            "/value_map",
+            vm.image(),
+            render_width=float(high[0] - low[0]),
+            render_height=float(high[1] - low[1]),
+            format="png",
+            position=(float(low[0] + high[0]) / 2, float(low[1] + high[1]) / 2, z + 0.003),
+            cast_shadow=False,
+            receive_shadow=False,
+        )
+        self.value_map = vm
+        lo, hi = float(vm.values.min()), float(vm.values.max())
+        s_lo, s_hi = self.policy.steps_to_go(np.array([lo, hi]))
+        self.value_md.content = (
+            f"Value of the start (seed {self.start_seed}) for each of {VALUE_MAP_CELLS}² goals: "
+            f"**yellow** {hi:.1f} (about {s_hi:.0f} steps to success) to **dark purple** {lo:.1f} "
+            f"(about {s_lo:.0f} steps; -50 means never). Rewards are -1 a step until the goal holds."
+        )
 
     def _set_agent_b(self, name: str) -> None:
         """Show agent B beside A (same env), or stop comparing with "(none)"."""

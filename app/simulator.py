@@ -40,7 +40,7 @@ class Simulator:
         self.env = make_env(env)
         self.u = self.env.unwrapped
         self.coarse = goal_space(env, coarse_space_name(env))
-        self.body_ids = body_ids
+        self.body_ids = np.arange(self.u.model.nbody) if body_ids is None else body_ids
         self.low, self.high = goal_bounds(self.env)
         self.start_region = object_start_bounds(self.env)
         self.seed = 0
@@ -78,6 +78,11 @@ class Simulator:
     def random_goal(self, rng: np.random.Generator) -> np.ndarray:
         self.goal = rng.uniform(self.low, self.high)
         return self.goal
+
+    def start_observation(self) -> np.ndarray:
+        """The 25-D (Reach: 10-D) observation of the start state of `seed`."""
+        obs, _ = self.env.reset(seed=self.seed)
+        return obs["observation"].copy()
 
     def start_poses(self) -> np.ndarray:
         self.env.reset(seed=self.seed)

@@ -58,6 +58,19 @@ def test_click_a_goal_and_play_in_chromium(tmp_path):
             assert ("success" in label) == session.rollout.final_success
             page.screenshot(path=str(shots / "lab-rollout.png"))
 
+            # The value map: a viridis heat-map layer on the table.
+            session.enqueue(cmd.ShowValueMap(True))
+            session.wait_idle()
+            page.wait_for_timeout(1000)
+            page.screenshot(path=str(shots / "lab-value-map.png"))
+            rgb = np.asarray(Image.open(shots / "lab-value-map.png").convert("RGB"), dtype=np.int32)[
+                100:700, 300:850
+            ]
+            purple = (rgb[..., 0] > 50) & (rgb[..., 0] < 110) & (rgb[..., 1] < 40) & (rgb[..., 2] > 70)
+            teal = (rgb[..., 0] < 70) & (rgb[..., 1] > 100) & (rgb[..., 2] > 110) & (rgb[..., 2] < 160)
+            assert purple.sum() + teal.sum() > 500, "the value map's colours are not on the page"
+            session.enqueue(cmd.ShowValueMap(False))
+
             # Compare: agent B beside A, both verdicts on the page, as the server computed them.
             b = (
                 "push-obj-futureactual"

@@ -376,3 +376,21 @@ def test_compare_two_agents_side_by_side_and_evaluate_both(lab):
         assert "Refused" in s.message.content and s.compare is None
     finally:
         s.close()
+
+
+def test_value_map_layer_follows_the_start_and_agent(lab):
+    s = session(lab)
+    try:
+        s.enqueue(cmd.ShowValueMap(True))
+        s.wait_idle()
+        assert s.value_layer is not None and s.value_map.values.shape == (24, 24)
+        first = s.value_map.values.copy()
+        assert "steps to success" in s.value_md.content
+        s.enqueue(cmd.Reset(9))  # a new start state: recomputed
+        s.wait_idle()
+        assert s.value_layer is not None and not np.array_equal(s.value_map.values, first)
+        s.enqueue(cmd.ShowValueMap(False))
+        s.wait_idle()
+        assert s.value_layer is None
+    finally:
+        s.close()
