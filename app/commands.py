@@ -100,6 +100,11 @@ class ShowValueMap:
 
 
 @dataclass(frozen=True)
+class Export:
+    """The current rollout (or comparison) as a recording the browser downloads."""
+
+
+@dataclass(frozen=True)
 class RefreshAgents:
     """A job finished: offer its agent without disturbing the current choice."""
 

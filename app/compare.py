@@ -22,7 +22,6 @@ from scenes.viser_scene import MujocoScene
 #: Where the second scene stands relative to the first (metres, world frame): beside
 #: it along y, which the default camera sees side by side.
 OFFSET = np.array([0.0, 1.6, 0.0])
-CAMERA = {"position": (2.95, 1.9, 1.45), "look_at": (1.3, 1.9, 0.425)}  # both tables, left of the GUI panel
 LABEL_HEIGHT = 1.25
 
 

@@ -22,12 +22,13 @@ from agent.checkpoint import CheckpointError
 from agent.goals import ENVS, OBJECT_PART, coarse_space_name, goal_space
 from agent.policy import Policy, load_policy
 from app import commands as cmd
-from app.compare import CAMERA as COMPARE_CAMERA
+from app import views
 from app.compare import CompareView, evaluate_pair, verdicts
 from app.jobs import Agents, JobManager
 from app.jobs_panel import JobsPanel
 from app.markdown import escape
 from app.playback import FPS, SPEED_RANGE, Playback
+from app.recording import Recorded, Recording, record
 from app.scene_cache import SceneCache
 from app.simulator import GoalError, Rollout, Simulator
 from app.value_map import ValueMap, value_map
@@ -36,7 +37,6 @@ from scenes.markers import GoalMarkers, GoalRegion
 from scenes.viser_scene import MujocoScene
 
 log = logging.getLogger("protoge.lab")
-CAMERA = {"position": (2.15, 0.05, 1.05), "look_at": (1.3, 0.75, 0.425)}
 MAX_SEED = 2**31 - 1
 VALUE_MAP_CELLS = 24
 GOAL_LIMIT = 100.0  # metres: anything beyond is a typing error, refused before the range check
@@ -74,6 +74,7 @@ class Session:
         self.rollout_b: Rollout | None = None
         self.evaluation: threading.Thread | None = None
         self.value_shown = False
+        self.last_export: Recording | None = None
         self.value_layer = None
         self.value_map: ValueMap | None = None
         self.last_evaluation: tuple[dict, dict] | None = None
@@ -96,8 +97,8 @@ class Session:
             self.help_md = client.gui.add_markdown(help_text)
         self.markers = GoalMarkers(client.scene)
         self.region = GoalRegion(client.scene)
-        client.camera.position = CAMERA["position"]
-        client.camera.look_at = CAMERA["look_at"]
+        client.camera.position = views.DEFAULT["position"]
+        client.camera.look_at = views.DEFAULT["look_at"]
         client.camera.up_direction = (0.0, 0.0, 1.0)
         client.camera.on_update(self._on_camera)
         client.scene.on_click()(self._on_scene_click)
@@ -133,6 +134,7 @@ class Session:
                 "Speed", min=SPEED_RANGE[0], max=SPEED_RANGE[1], step=0.1, initial_value=1.0
             )
             self.result = gui.add_markdown("Result: no rollout yet")
+            self.export_btn = gui.add_button("Export rollout (HTML + .viser)")
         with gui.add_folder("Value map", expand_by_default=False):
             self.value_cb = gui.add_checkbox("Show the critic's value map", initial_value=False)
             self.value_md = gui.add_markdown(
@@ -159,6 +161,7 @@ class Session:
         self.play_btn.on_click(lambda _: self.enqueue(cmd.Play()))
         self.pause_btn.on_click(lambda _: self.enqueue(cmd.Pause()))
         self.step_btn.on_click(lambda _: self.enqueue(cmd.Step()))
+        self.export_btn.on_click(lambda _: self.enqueue(cmd.Export()))
 
     def _build_compare_gui(self) -> None:
         gui = self.client.gui
@@ -262,6 +265,7 @@ class Session:
             cmd.RefreshAgents: lambda c: self._refresh_agents(),
             cmd.SetAgentB: lambda c: self._set_agent_b(c.name),
             cmd.ShowValueMap: self._show_value_map,
+            cmd.Export: lambda c: self._export(),
             cmd.Evaluate: lambda c: self._evaluate(c.episodes),
         }
 
@@ -454,6 +458,25 @@ class Session:
             text = verdicts(r, rb, k)
         self.result.content = text
 
+    def _export(self) -> None:
+        """The played rollout (and B's, when comparing) as files the browser downloads."""
+        if self.rollout is None or self.policy is None or self.sim is None:
+            raise ValueError("play a rollout first, then export it")
+        a = Recorded(
+            f"A: {self.agent_name}" if self.rollout_b else str(self.agent_name),
+            self.rollout,
+            self.policy.space,
+        )
+        b = None
+        if self.rollout_b is not None and self.policy_b is not None:
+            b = Recorded(f"B: {self.name_b}", self.rollout_b, self.policy_b.space)
+        rec = record(self.scenes.get(self.sim.env_name), self.sim.coarse, a, b)
+        stem = f"protoge-{self.sim.env_name}-seed{self.rollout.seed}" + ("-compare" if b else "")
+        self.client.send_file_download(f"{stem}.html", rec.html.encode("utf-8"))
+        self.client.send_file_download(f"{stem}.viser", rec.viser_bytes)
+        self.last_export = rec
+        self.show_message(f"Exported **{stem}.html** (plays in any browser, no server) and {stem}.viser")
+
     def _show_value_map(self, c: cmd.ShowValueMap) -> None:
         self.value_shown = c.show
         self._refresh_value_map()
@@ -497,7 +520,10 @@ class Session:
         self.compare, self.policy_b, self.name_b, self.rollout_b = None, None, None, None
         if name == "(none)" or self.sim is None:
             self.agent_b_dd.value = "(none)"
-            self.client.camera.position, self.client.camera.look_at = CAMERA["position"], CAMERA["look_at"]
+            self.client.camera.position, self.client.camera.look_at = (
+                views.DEFAULT["position"],
+                views.DEFAULT["look_at"],
+            )
             return
         policy = load_policy(self.agents.path(name))
         if policy.env != self.sim.env_name:
@@ -507,8 +533,8 @@ class Session:
         self.compare = CompareView(
             self.client.scene, self.scenes.get(self.sim.env_name), str(self.agent_name), name
         )
-        self.client.camera.position = COMPARE_CAMERA["position"]
-        self.client.camera.look_at = COMPARE_CAMERA["look_at"]
+        self.client.camera.position = views.SIDE_BY_SIDE["position"]
+        self.client.camera.look_at = views.SIDE_BY_SIDE["look_at"]
         self._forget_rollout()
         self._set_poses(self.sim.start_poses())
         self.result.content = "Result: comparing; press Play"

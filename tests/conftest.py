@@ -81,6 +81,10 @@ class HeadlessClient:
     def atomic(self):
         return self._server.atomic()
 
+    def send_file_download(self, filename: str, content: bytes) -> None:
+        """What a tab would receive as a download."""
+        self.downloads = {**getattr(self, "downloads", {}), filename: content}
+
 
 def wait_for(predicate, timeout=60.0, interval=0.05):
     deadline = time.monotonic() + timeout

@@ -91,3 +91,38 @@ def test_click_a_goal_and_play_in_chromium(tmp_path):
             page.screenshot(path=str(shots / "lab-compare.png"))
     finally:
         lab.stop()
+
+
+def test_an_exported_rollout_plays_in_chromium_with_no_server(tmp_path):
+    from PIL import Image
+
+    from agent.goals import coarse_space_name, goal_space
+    from agent.policy import load_policy
+    from app.recording import Recorded, record
+    from app.scene_cache import SceneCache
+    from app.simulator import Simulator
+
+    policy = load_policy(REPO / "checkpoints" / "push-objgrip-futureactual")
+    scene = SceneCache().get("push")
+    sim = Simulator("push", scene.body_ids)
+    sim.reset(3)
+    rollout = sim.rollout(policy)
+    sim.close()
+    rec = record(
+        scene, goal_space("push", coarse_space_name("push")), Recorded("push agent", rollout, policy.space)
+    )
+    page_file = tmp_path / "rollout.html"
+    page_file.write_text(rec.html, encoding="utf-8")  # no lab, no server: a file on disk
+    with browser((1280, 800)) as ctx:
+        page = ctx.new_page()
+        page.goto(page_file.as_uri())
+        page.wait_for_selector("canvas", timeout=60_000)
+        shots = []
+        for k, wait_ms in enumerate((2500, 700)):
+            page.wait_for_timeout(wait_ms)
+            page.screenshot(path=str(tmp_path / f"play{k}.png"))
+            shots.append(np.asarray(Image.open(tmp_path / f"play{k}.png").convert("L"), dtype=np.float64))
+    view = (slice(80, 720), slice(80, 1200))
+    assert shots[0][view].std() > 20, "the recording's scene did not render"
+    moved = np.abs(shots[1][view] - shots[0][view]) > 30
+    assert moved.sum() > 200, "the recording does not move"

@@ -394,3 +394,22 @@ def test_value_map_layer_follows_the_start_and_agent(lab):
         assert s.value_layer is None
     finally:
         s.close()
+
+
+def test_export_offers_the_rollout_as_html_and_viser_files(lab):
+    s = session(lab)
+    try:
+        s.enqueue(cmd.Export())
+        s.wait_idle()
+        assert "play a rollout first" in s.message.content
+        s.enqueue(cmd.SetAgentB("push-objgrip-futureactual"))
+        s.enqueue(cmd.Play())
+        s.enqueue(cmd.Export())
+        s.wait_idle()
+        names = sorted(s.client.downloads)
+        assert names == [f"protoge-push-seed0-compare.{ext}" for ext in ("html", "viser")]
+        html = s.client.downloads[names[0]].decode()
+        assert "__VISER_EMBED_DATA__" in html and html.rstrip().endswith("</html>")
+        assert len(s.client.downloads[names[1]]) > 10_000  # meshes and 51 frames of poses
+    finally:
+        s.close()

@@ -1,0 +1,81 @@
+"""A rollout (or a comparison) as a viser recording and as one HTML file that plays it offline.
+
+viser records only a server's shared scene, and each lab tab has its own, so the
+recording is built in a private viser server that no page can reach (it binds
+loopback behind a random token nobody is told): the same scene, markers and per-step
+poses, with a sleep of one env step (0.04 s) between frames. Two serializers record
+the same messages: one gives the `.viser` file, the other viser's single-file HTML
+client with the recording inside, which any browser plays with no server.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import viser
+
+from agent.goals import GoalSpace
+from app import views
+from app.access import AccessPolicy, guarded_viser, new_token
+from app.compare import CompareView
+from app.playback import FPS
+from app.scene_cache import EnvScene
+from app.simulator import Rollout
+from scenes.markers import GoalMarkers
+from scenes.viser_scene import MujocoScene
+
+HOLD_END_S = 1.0  # the last frame stays this long before the recording loops
+
+
+@dataclass(frozen=True)
+class Recorded:
+    name: str
+    rollout: Rollout
+    space: GoalSpace
+
+
+@dataclass(frozen=True)
+class Recording:
+    viser_bytes: bytes
+    html: str
+
+
+def record(env_scene: EnvScene, coarse: GoalSpace, a: Recorded, b: Recorded | None = None) -> Recording:
+    """Record `a` (and `b` beside it, as the lab's Compare shows it) frame by frame."""
+    with guarded_viser(AccessPolicy(new_token(), loopback=True)):
+        server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        scene = server.scene
+        scene.set_up_direction("+z")
+        view = views.SIDE_BY_SIDE if b is not None else views.DEFAULT  # as the lab shows it
+        server.initial_camera.position = view["position"]
+        server.initial_camera.look_at = view["look_at"]
+        server.initial_camera.up = (0.0, 0.0, 1.0)
+        first = MujocoScene(scene, env_scene.bodies, env_scene.look)
+        first.follow_camera(np.asarray(view["position"]), np.asarray(view["look_at"]))
+        markers = GoalMarkers(scene)
+        goal = a.rollout.goal
+        markers.show_goal(a.space, coarse, goal, a.space.protoge(goal))
+        markers.show_path(a.rollout.object_path)
+        second = None
+        if b is not None:
+            second = CompareView(scene, env_scene, a.name, b.name)
+            second.markers.show_goal(b.space, coarse, goal, b.space.protoge(goal))
+            second.markers.show_path(b.rollout.object_path)
+        else:
+            scene.add_label("/label_a", a.name, position=(1.3, 0.75, 1.25))
+        to_file, to_html = server.get_scene_serializer(), server.get_scene_serializer()
+        frames = len(a.rollout.success)
+        for k in range(frames):
+            with server.atomic():
+                first.set_poses(a.rollout.poses[k])
+                markers.show_achieved(a.rollout.object_path[k])
+                if second is not None and b is not None:
+                    second.bodies.set_poses(b.rollout.poses[k])
+                    second.markers.show_achieved(b.rollout.object_path[k])
+            for s in (to_file, to_html):
+                s.insert_sleep(HOLD_END_S if k == frames - 1 else 1.0 / FPS)
+        return Recording(to_file.serialize(), to_html.as_html())
+    finally:
+        server.stop()
