@@ -17,12 +17,14 @@ from typing import Any
 
 import numpy as np
 import viser
+import viser.uplot as uplot
 
 from agent.checkpoint import CheckpointError
 from agent.goals import ENVS, OBJECT_PART, coarse_space_name, goal_space
 from agent.policy import Policy, load_policy
 from app import commands as cmd
 from app import views
+from app.agent_card import agent_card
 from app.compare import CompareView, evaluate_pair, verdicts
 from app.jobs import Agents, JobManager
 from app.jobs_panel import JobsPanel
@@ -115,6 +117,18 @@ class Session:
             self.env_dd = gui.add_dropdown("Env", options=list(ENVS), initial_value="push")
             self.agent_dd = gui.add_dropdown("Agent", options=["(none)"])
             self.space_md = gui.add_markdown("Goal space: -")
+            self.card_md = gui.add_markdown("")
+            self.card_curve = gui.add_uplot(
+                data=(np.zeros(1), np.zeros(1)),
+                series=(
+                    uplot.Series(label="episodes"),
+                    uplot.Series(label="test success", stroke="#1f77b4", width=2),
+                ),
+                scales={"y": uplot.Scale(auto=False, range=(0.0, 1.0))},
+                title="This agent's training curve (coarse test success)",
+                aspect=2.0,
+                visible=False,
+            )
         with gui.add_folder("Goal"):
             self.message = gui.add_markdown("Click on the table to set a goal.")
             self.goal_vec = gui.add_vector3("Goal (x, y, z)", initial_value=(1.3, 0.75, 0.42), step=0.01)
@@ -305,6 +319,13 @@ class Session:
         self._load_agent(chosen)
         self._reset(self.start_seed, force=True)
 
+    def _show_card(self, name: str, policy: Policy) -> None:
+        card = agent_card(name, self.agents.path(name), policy.meta)
+        self.card_md.content = card.markdown
+        self.card_curve.visible = len(card.episodes) > 0
+        if len(card.episodes):
+            self.card_curve.data = (card.episodes, card.success)
+
     def _refresh_agents(self) -> None:
         if self.sim is not None:
             names = self.agents.names(self.sim.env_name)
@@ -332,6 +353,7 @@ class Session:
         space = policy.space
         label = space.label() + ("" if space.name != coarse_space_name(space.env) else " (native)")
         self.space_md.content = f"Goal space: **{label}**, relabel {policy.meta.get('relabel', '?')}"
+        self._show_card(name, policy)
         if self.sim is not None:
             self._show_goal()
             self._refresh_value_map()

@@ -47,6 +47,8 @@ def tiny_checkpoints(tmp_path_factory):
         run = tmp_path_factory.mktemp(f"run-{env}")
         Trainer(cfg, run).run()
         (run / "checkpoint").rename(root / f"{env}-{goal}-futureactual")
+        # As shipped agents are: the run's curve beside the checkpoint.
+        (run / "metrics.jsonl").rename(root / f"{env}-{goal}-futureactual" / "metrics.jsonl")
     return root
 
 

@@ -413,3 +413,14 @@ def test_export_offers_the_rollout_as_html_and_viser_files(lab):
         assert len(s.client.downloads[names[1]]) > 10_000  # meshes and 51 frames of poses
     finally:
         s.close()
+
+
+def test_the_agent_card_shows_what_the_agent_is(lab):
+    s = session(lab)
+    try:
+        card = s.card_md.content
+        assert "push-objgrip-futureactual" in card and "OBJGRIP-fa" in card
+        assert "relabel futureactual" in card and "preset cpu" in card and "trained 2 episodes" in card
+        assert s.card_curve.visible  # the tiny agent's metrics.jsonl holds its evaluations
+    finally:
+        s.close()

@@ -1,0 +1,65 @@
+"""What a trained agent is: its goal space, relabelling, preset, training, test score and curve.
+
+Read from the agent's directory (a shipped `checkpoints/NAME` or a run directory) with
+the safe readers, since anyone may have written those files.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agent import rundir
+from agent.labels import paper_label
+from app.markdown import escape
+
+EVAL = "eval.json"
+
+
+@dataclass(frozen=True)
+class AgentCard:
+    markdown: str
+    episodes: np.ndarray  # (K,) curve x: training episodes at each evaluation
+    success: np.ndarray  # (K,) coarse test success there
+
+
+def agent_card(name: str, directory: Path, meta: dict[str, Any]) -> AgentCard:
+    env, space, relabel = (
+        str(meta.get("env", "?")),
+        str(meta.get("goal_space", "?")),
+        str(meta.get("relabel", "?")),
+    )
+    try:
+        label = paper_label(env, space, relabel)
+    except (ValueError, KeyError):
+        label = f"{space}/{relabel}"
+    rows = [
+        f"**{escape(name)}**: {escape(env)}, **{escape(label)}**",
+        f"goal space {escape(space.upper())}, relabel {escape(relabel)}, "
+        f"preset {escape(str(meta.get('preset', '?')))}",
+        f"trained {meta.get('episodes', '?')} episodes ({meta.get('env_steps', '?')} env steps), "
+        f"width {meta.get('hidden', '?')}, {escape(str(meta.get('amp', 'none')))}",
+    ]
+    try:
+        ev = rundir.read_json_object(directory / EVAL)
+    except rundir.UnreadableFile as e:
+        ev, rows = {}, [*rows, f"eval.json unreadable ({escape(str(e))})"]
+    if isinstance(ev.get("success_rate"), int | float):
+        rows.append(
+            f"coarse success **{ev['success_rate']:.2f}** on {ev.get('episodes', '?')} episodes "
+            f"of the unmodified env (seed {ev.get('seed', '?')}; `protoge eval`)"
+        )
+    metrics = rundir.read_metrics(directory / rundir.METRICS)
+    if metrics:
+        config = meta.get("config") if isinstance(meta.get("config"), dict) else {}
+        n = config.get("eval_episodes", "?")
+        rows.append(
+            f"last {n}-episode test in training: {metrics[-1]['test_success']:.2f} "
+            f"at {metrics[-1]['episodes']} episodes"
+        )
+    episodes = np.array([m["episodes"] for m in metrics], dtype=np.float64)
+    success = np.array([m["test_success"] for m in metrics], dtype=np.float64)
+    return AgentCard("  \n".join(rows), episodes, success)
