@@ -78,13 +78,13 @@ class Criterion:
 
 
 #: Names of goal parts that the lab draws (the others it lists as text).
-OBJECT_PART, GRIPPER_PART = "object", "gripper"
+OBJECT_PART, GRIPPER_PART, FINGERS_PART = "object", "gripper", "fingers"
 #: What each observation slice means as a goal part (ALL names all of them).
 _OBS_PARTS = (
     (GRIP, GRIPPER_PART),
     (OBJECT, OBJECT_PART),
     (REL, "object - gripper"),
-    (GRIPPER_STATE, "fingers"),
+    (GRIPPER_STATE, FINGERS_PART),
     (OBJECT_ROT, "rotation"),
     (OBJECT_VELP, "object velocity"),
     (OBJECT_VELR, "object spin"),

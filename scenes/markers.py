@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.goals import COARSE_THRESHOLD, GRIPPER_PART, OBJECT_PART, GoalSpace
+from agent.goals import COARSE_THRESHOLD, FINGERS_PART, GRIPPER_PART, OBJECT_PART, GoalSpace
+
+OBJECT_SIZE = 0.05  # the Fetch box and puck are 5 cm wide
 
 GOAL_COLOR = (230, 40, 40)
 GHOST_COLOR = (40, 200, 90)
@@ -160,6 +162,27 @@ class GoalMarkers:
             visible=False,
             cast_shadow=False,
         )
+        # A state goal (ALL) encodes a whole state: the object resting upright at its
+        # target, and the fingers at their opening (each slides along y from the centre).
+        self.ghost_object = scene.add_box(
+            f"{prefix}/protoge_object",
+            color=GHOST_COLOR,
+            dimensions=(OBJECT_SIZE, OBJECT_SIZE, OBJECT_SIZE),
+            opacity=0.3,
+            visible=False,
+            cast_shadow=False,
+        )
+        self.ghost_fingers = [
+            scene.add_box(
+                f"{prefix}/protoge_finger_{side}",
+                color=GHOST_COLOR,
+                dimensions=(0.02, 0.008, 0.04),
+                opacity=0.6,
+                visible=False,
+                cast_shadow=False,
+            )
+            for side in ("left", "right")
+        ]
         self.achieved = scene.add_icosphere(
             f"{prefix}/achieved", radius=0.012, color=ACHIEVED_COLOR, visible=False, cast_shadow=False
         )
@@ -183,6 +206,16 @@ class GoalMarkers:
         self.ghost.visible = GRIPPER_PART in fine and GRIPPER_PART not in coarse
         if self.ghost.visible:
             self.ghost.position = tuple(fine[GRIPPER_PART])
+        fingers = space.part(np.asarray(fine_goal, dtype=np.float64), FINGERS_PART)
+        state_goal = fingers is not None and OBJECT_PART in fine and GRIPPER_PART in fine
+        self.ghost_object.visible = state_goal
+        for finger in self.ghost_fingers:
+            finger.visible = state_goal
+        if state_goal:
+            self.ghost_object.position = tuple(fine[OBJECT_PART])
+            self.ghost_object.wxyz = (1.0, 0.0, 0.0, 0.0)  # upright: the Protoge's rotation is 0
+            for sign, finger, opening in zip((1.0, -1.0), self.ghost_fingers, fingers, strict=True):
+                finger.position = tuple(fine[GRIPPER_PART] + np.array([0.0, sign * float(opening), 0.0]))
         text = protoge_readout(space, fine_goal)
         self.readout.visible = bool(text)
         if text:

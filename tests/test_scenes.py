@@ -137,6 +137,16 @@ def test_markers_sit_at_the_goal_and_the_protoge():
         m.show_goal(par, par, g6, par.protoge(g6))
         assert m.goal2.visible and not m.ghost.visible  # the coarse goal has its own gripper target
         np.testing.assert_allclose(m.goal2.position, g6[3:])
+        al = goal_space("pickandplace", "all")  # a state goal: the whole state it encodes
+        m.show_goal(al, goal_space("pickandplace", "obj"), g, al.protoge(g))
+        assert m.ghost_object.visible and m.ghost.visible and m.readout.visible
+        np.testing.assert_allclose(m.ghost_object.position, g)
+        np.testing.assert_allclose(m.ghost_object.wxyz, (1, 0, 0, 0))  # upright
+        ys = sorted(f.position[1] for f in m.ghost_fingers)
+        np.testing.assert_allclose(ys, [g[1] - 0.025, g[1] + 0.025])  # PickAndPlace's finger opening
+        assert "rotation" in m.readout.text and "object velocity" in m.readout.text
+        m.show_goal(space, goal_space("push", "obj"), g, space.protoge(g))
+        assert not m.ghost_object.visible  # OBJGRIP says nothing about the rest of the state
         reach = goal_space("reach", "grip")
         m.show_goal(reach, reach, g, g)  # Reach: the red ball is the gripper's target
         np.testing.assert_allclose(m.goal.position, g)
