@@ -105,6 +105,13 @@ class Export:
 
 
 @dataclass(frozen=True)
+class Watch:
+    """Follow a running job: load each checkpoint it writes and replay the goal (None: stop)."""
+
+    run: str | None
+
+
+@dataclass(frozen=True)
 class RefreshAgents:
     """A job finished: offer its agent without disturbing the current choice."""
 

@@ -40,6 +40,7 @@ class JobsPanel:
         message: Callable[[str], None],
         on_new_agents: Callable[[], None],
         can_run_jobs: bool = True,
+        on_watch: Callable[[str | None], None] = lambda run: None,
     ):
         self.client = client
         self.jobs = jobs
@@ -47,6 +48,9 @@ class JobsPanel:
         self.message = message
         self.on_new_agents = on_new_agents
         self.can_run_jobs = can_run_jobs
+        self.on_watch = on_watch
+        self._marks_lock = threading.Lock()
+        self._mark: tuple[str, float] | None = None  # (job, episodes of the checkpoint shown)
         self._done: set[str] = set()
         self._last_key: object = None
         self.closed = threading.Event()
@@ -74,10 +78,14 @@ class JobsPanel:
             )
             self.cancel_dd = gui.add_dropdown("Running job", options=["(none)"])
             self.cancel_btn = gui.add_button("Cancel job", disabled=not can_run_jobs)
+            self.watch_btn = gui.add_button("Watch job learn (Inspect shows each new checkpoint)")
+            self.unwatch_btn = gui.add_button("Stop watching")
         on_user_update(self.env, lambda _: self._env_changed())
         on_user_update(self.kind, lambda _: self._kind_changed())
         self.launch.on_click(lambda _: self._launch())
         self.cancel_btn.on_click(lambda _: self._cancel())
+        self.watch_btn.on_click(lambda _: self._watch())
+        self.unwatch_btn.on_click(lambda _: self.on_watch(None))
         self.thread = threading.Thread(target=self._refresh_loop, daemon=True)
         self.thread.start()
 
@@ -132,6 +140,19 @@ class JobsPanel:
             self.message(f"**Refused:** {escape(str(e))}")
         self.refresh()
 
+    def _watch(self) -> None:
+        name = str(self.cancel_dd.value)
+        if name == "(none)" or name not in self.jobs.running():
+            self.message("**Refused:** pick a running job to watch")
+            return
+        self.on_watch(name)
+
+    def mark(self, job: str | None, episodes: float | None = None) -> None:
+        """Mark on the curve the checkpoint the tab shows (the tab's worker calls this)."""
+        with self._marks_lock:
+            self._mark = None if job is None or episodes is None else (job, float(episodes))
+        self._last_key = None  # redraw at the next refresh
+
     def refresh(self) -> None:
         jobs = self.jobs.list()
         key = [(j.name, j.status, j.progress.get("episodes"), len(j.metrics)) for j in jobs]
@@ -167,7 +188,10 @@ class JobsPanel:
     def _update_curve(self, jobs: list) -> None:
         if not jobs:
             return
-        xs = np.array(sorted({m["episodes"] for j in jobs for m in j.metrics}), dtype=np.float64)
+        with self._marks_lock:
+            mark = self._mark
+        xs = sorted({m["episodes"] for j in jobs for m in j.metrics} | ({mark[1]} if mark else set()))
+        xs = np.array(xs, dtype=np.float64)
         ys = []
         for j in jobs:
             lookup = {m["episodes"]: m["test_success"] for m in j.metrics}
@@ -176,6 +200,20 @@ class JobsPanel:
             uplot.Series(label=j.name[:40], stroke=CURVE_COLORS[i % 4], width=2, spanGaps=True)
             for i, j in enumerate(jobs)
         ]
+        if mark is not None and mark[0] in [j.name for j in jobs]:
+            k = [j.name for j in jobs].index(mark[0])
+            dot = np.where(xs == mark[1], ys[k], np.nan)
+            if np.all(np.isnan(dot)):  # the checkpoint is newer than the last metrics line
+                dot = np.where(xs == mark[1], 0.0, np.nan)
+            ys.append(dot)
+            series.append(
+                uplot.Series(
+                    label="checkpoint shown",
+                    stroke="#000000",
+                    width=0,
+                    points=uplot.Series_Points(show=True, size=10, fill="#000000"),
+                )
+            )
         with self.client.atomic():  # series and data must change together
             self.curve.series = tuple(series)
             self.curve.data = (xs, *ys)

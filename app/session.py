@@ -19,7 +19,7 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
-from agent.checkpoint import CheckpointError
+from agent.checkpoint import META, CheckpointError, resolve_checkpoint
 from agent.goals import ENVS, OBJECT_PART, coarse_space_name, goal_space
 from agent.policy import Policy, load_policy
 from app import commands as cmd
@@ -41,6 +41,7 @@ from scenes.viser_scene import MujocoScene
 log = logging.getLogger("protoge.lab")
 MAX_SEED = 2**31 - 1
 VALUE_MAP_CELLS = 24
+WATCH_EVERY_S = 2.0  # how often a watching tab looks for its job's next checkpoint
 GOAL_LIMIT = 100.0  # metres: anything beyond is a typing error, refused before the range check
 
 
@@ -76,6 +77,9 @@ class Session:
         self.rollout_b: Rollout | None = None
         self.evaluation: threading.Thread | None = None
         self.value_shown = False
+        self.watching: str | None = None  # a running job's run name
+        self.watched_stamp: int | None = None  # its checkpoint's meta.json mtime, last loaded
+        self.watch_checked = 0.0
         self.last_export: Recording | None = None
         self.value_layer = None
         self.value_map: ValueMap | None = None
@@ -247,12 +251,15 @@ class Session:
                 self._run(command)
             if self.playback.advance(now - last):
                 self._show_frame(self.playback.frame)
+            if self.watching is not None and now - self.watch_checked >= WATCH_EVERY_S:
+                self.watch_checked = now
+                self._run(cmd.Watch(self.watching), queued=False)
             last = now
 
-    def _run(self, command: Any) -> None:
+    def _run(self, command: Any, queued: bool = True) -> None:
+        """Run one command; its failure is shown in the tab, never raised out of the worker."""
         try:
-            handler = self._handlers()[type(command)]
-            handler(command)
+            self._handlers()[type(command)](command)
         except (GoalError, CheckpointError, ValueError) as e:
             self.show_message(f"**Refused:** {e}")
         except Exception as e:  # keep the tab alive whatever one command does
@@ -260,7 +267,8 @@ class Session:
                 log.exception("command %s failed", type(command).__name__)
                 self.show_message(f"**Error:** {type(e).__name__}: {e}")
         finally:
-            self.commands.task_done()
+            if queued:
+                self.commands.task_done()
 
     def _handlers(self) -> dict[type, Any]:
         return {
@@ -280,6 +288,7 @@ class Session:
             cmd.SetAgentB: lambda c: self._set_agent_b(c.name),
             cmd.ShowValueMap: self._show_value_map,
             cmd.Export: lambda c: self._export(),
+            cmd.Watch: lambda c: self._watch(c.run),
             cmd.Evaluate: lambda c: self._evaluate(c.episodes),
         }
 
@@ -479,6 +488,40 @@ class Session:
             self.compare.markers.show_achieved(rb.object_path[k])
             text = verdicts(r, rb, k)
         self.result.content = text
+
+    def _watch(self, run: str | None) -> None:
+        """Follow a job: when its checkpoint changed, load it as agent A and replay the goal."""
+        if run is None:
+            self.watching, self.watched_stamp = None, None
+            self.jobs_panel.mark(None)
+            self.show_message("Stopped watching.")
+            return
+        if run != self.watching:
+            self.watching, self.watched_stamp = run, None
+        name = f"runs/{run}"
+        try:
+            meta_file = resolve_checkpoint(self.agents.path(name)) / META
+            stamp = meta_file.stat().st_mtime_ns
+        except (CheckpointError, OSError, ValueError):
+            self.show_message(
+                f"Watching **{escape(run)}**: no checkpoint yet (one comes with each evaluation)"
+            )
+            return
+        if stamp == self.watched_stamp:
+            return
+        policy = load_policy(self.agents.path(name))
+        self.watched_stamp = stamp
+        if self.sim is None or policy.env != self.sim.env_name:
+            self._load_env(cmd.LoadEnv(policy.env, None))
+        self.agent_name = None  # a new checkpoint under the same name: load it again
+        self._refresh_agents()
+        self._load_agent(name)
+        episodes = policy.meta.get("episodes")
+        self.jobs_panel.mark(run, episodes if isinstance(episodes, int | float) else None)
+        self.show_message(
+            f"Watching **{escape(run)}**: checkpoint at {episodes} episodes, replaying the goal"
+        )
+        self._play()
 
     def _export(self) -> None:
         """The played rollout (and B's, when comparing) as files the browser downloads."""

@@ -424,3 +424,27 @@ def test_the_agent_card_shows_what_the_agent_is(lab):
         assert s.card_curve.visible  # the tiny agent's metrics.jsonl holds its evaluations
     finally:
         s.close()
+
+
+def test_watch_a_job_learn_loads_each_new_checkpoint(lab):
+    name = lab.jobs.launch(JobSpec(env="reach", goal="grip", episodes=5000, extra_args=TINY))
+    s = session(lab)
+    try:
+        s.enqueue(cmd.Watch(name))
+        ckpt_meta = lab.runs_dir / name / "checkpoint" / "meta.json"
+        assert wait_for(lambda: ckpt_meta.exists(), 60)
+        assert wait_for(lambda: s.agent_name == f"runs/{name}" and s.rollout is not None, 30), (
+            s.message.content
+        )
+        assert s.sim.env_name == "reach" and "Watching" in s.message.content
+        mark = s.jobs_panel._mark  # the curve marks the checkpoint shown
+        assert mark[0] == name and mark[1] > 0
+        # The job writes its next checkpoint: the tab loads it by itself, and the mark follows.
+        assert wait_for(lambda: s.jobs_panel._mark is not None and s.jobs_panel._mark[1] > mark[1], 60)
+        assert wait_for(lambda: s.policy is not None and s.policy.meta["episodes"] > mark[1], 10)
+        s.enqueue(cmd.Watch(None))
+        s.wait_idle()
+        assert s.watching is None and s.jobs_panel._mark is None
+    finally:
+        s.close()
+        lab.jobs.cancel(name)
