@@ -17,6 +17,7 @@ import platform
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -61,30 +62,54 @@ def versions() -> dict[str, str]:
     }
 
 
-class Trainer:
-    """Owns the envs, the buffer and the learner of one run directory."""
+@dataclass
+class World:
+    """What a run trains with: its envs, evaluation envs, replay buffer and learner.
 
-    def __init__(self, cfg: TrainConfig, run_dir: Path, init: Path | None = None):
+    `Trainer` is given one, so a bench or a test can hand it a world of its own (a
+    smaller buffer, a stub env, a learner it wants to watch); `build_world` is the one
+    the CLI uses.
+    """
+
+    envs: list[FastFetch]
+    eval_envs: list[ProtogeWrapper]
+    buffer: EpisodeBuffer
+    agent: DDPG
+
+
+def build_world(cfg: TrainConfig) -> World:
+    """The run's world as `cfg` describes it; also sets torch's threads and initial-weight seed."""
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)  # the networks' initial weights
+    space = goal_space(cfg.env, cfg.goal)
+    envs = [FastFetch(make_env(cfg.env)) for _ in range(cfg.n_envs)]
+    eval_envs = [ProtogeWrapper(make_env(cfg.env), space) for _ in range(min(cfg.n_envs, cfg.eval_episodes))]
+    obs_dim, act_dim = space.obs_dim, envs[0].env.action_space.shape[0]
+    capacity = max(cfg.n_envs, cfg.buffer_transitions // EPISODE_STEPS)
+    buffer = EpisodeBuffer(capacity, EPISODE_STEPS, obs_dim, space.dim, act_dim)
+    actor, critic = build_nets(cfg, obs_dim, space.dim, act_dim)
+    agent = DDPG(actor, critic, Normalizer(obs_dim, cfg.clip_obs), Normalizer(space.dim, cfg.clip_obs), cfg)
+    return World(envs, eval_envs, buffer, agent)
+
+
+class Trainer:
+    """Trains one run directory's world: collection, relabelling, updates, evaluation, saving."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path, init: Path | None = None, world: World | None = None):
         self.cfg = cfg
         self.run_dir = Path(run_dir)
-        if cfg.threads > 0:
-            torch.set_num_threads(cfg.threads)
-        torch.manual_seed(cfg.seed)
+        world = world if world is not None else build_world(cfg)
+        self.envs, self.eval_envs, self.buffer, self.agent = (
+            world.envs,
+            world.eval_envs,
+            world.buffer,
+            world.agent,
+        )
         self.rng = np.random.default_rng(cfg.seed)
         self.space: GoalSpace = goal_space(cfg.env, cfg.goal)
         self.coarse: GoalSpace = goal_space(cfg.env, coarse_space_name(cfg.env))
         self.collect_rng = np.random.default_rng([cfg.seed, 1])  # the collector thread's (overlap)
-        self.envs = [FastFetch(make_env(cfg.env)) for _ in range(cfg.n_envs)]
-        n_eval = min(cfg.n_envs, cfg.eval_episodes)
-        self.eval_envs = [ProtogeWrapper(make_env(cfg.env), self.space) for _ in range(n_eval)]
-        obs_dim = self.space.obs_dim
-        act_dim = self.envs[0].env.action_space.shape[0]
-        capacity = max(cfg.n_envs, cfg.buffer_transitions // EPISODE_STEPS)
-        self.buffer = EpisodeBuffer(capacity, EPISODE_STEPS, obs_dim, self.space.dim, act_dim)
-        actor, critic = build_nets(cfg, obs_dim, self.space.dim, act_dim)
-        self.agent = DDPG(
-            actor, critic, Normalizer(obs_dim, cfg.clip_obs), Normalizer(self.space.dim, cfg.clip_obs), cfg
-        )
         self.episodes = 0
         self.env_steps = 0
         self.wall = 0.0

@@ -254,3 +254,20 @@ def test_value_map_is_batched_and_in_the_critics_range(trained_run):
     np.testing.assert_allclose(batched, one_by_one, rtol=1e-5, atol=1e-5)
     assert batched.shape == (16,) and np.all(batched <= 0) and np.all(batched >= -1 / (1 - policy.gamma))
     np.testing.assert_allclose(policy.steps_to_go(np.array([0.0, -1.0])), [0.0, 1.0], atol=1e-9)
+
+
+def test_a_trainer_is_given_its_world(tmp_path):
+    """Benches and tests hand the trainer their own envs, buffer and learner."""
+    from agent.replay import EpisodeBuffer
+    from agent.train import build_world
+
+    cfg = tiny(episodes=8)
+    world = build_world(cfg)
+    small = EpisodeBuffer(
+        4, 50, world.buffer.obs.shape[-1], world.buffer.ag.shape[-1], world.buffer.act.shape[-1]
+    )
+    world.buffer = small  # room for 4 episodes only: the run must wrap around it
+    t = Trainer(cfg, tmp_path / "w", world=world)
+    t.run()
+    assert t.buffer is small and t.agent is world.agent and t.envs is world.envs
+    assert small.size == 4 and t.episodes == 8
