@@ -65,28 +65,9 @@ class GoalRegion:
                 f"{self.prefix}/goal_range", edges.astype(np.float32), REGION_COLOR, thickness=0.003
             )
         )
-        size = high - low
-        self._handles.append(
-            self.scene.add_box(
-                f"{self.prefix}/goal_area",
-                color=REGION_COLOR,
-                dimensions=(float(size[0]), float(size[1]), 0.001),
-                position=(float(low[0] + size[0] / 2), float(low[1] + size[1] / 2), z),
-                opacity=0.12,
-                cast_shadow=False,
-                receive_shadow=False,
-            )
-        )
+        self._handles.append(self._sheet("goal_area", low, high, z, 0.12))
         if high[2] > low[2]:  # in the air: the plane a click lands on at the slider's height
-            self.plane = self.scene.add_box(
-                f"{self.prefix}/height_plane",
-                color=REGION_COLOR,
-                dimensions=(float(size[0]), float(size[1]), 0.001),
-                position=(float(low[0] + size[0] / 2), float(low[1] + size[1] / 2), z),
-                opacity=0.2,
-                cast_shadow=False,
-                receive_shadow=False,
-            )
+            self.plane = self._sheet("height_plane", low, high, z, 0.2)
             self._handles.append(self.plane)
         if start is not None:
             s_low, s_high = start
@@ -98,6 +79,19 @@ class GoalRegion:
                     thickness=0.002,
                 )
             )
+
+    def _sheet(self, name: str, low: np.ndarray, high: np.ndarray, z: float, opacity: float):
+        """A translucent, paper-thin box over the rectangle [low, high] (x, y) at height z."""
+        size = high - low
+        return self.scene.add_box(
+            f"{self.prefix}/{name}",
+            color=REGION_COLOR,
+            dimensions=(float(size[0]), float(size[1]), 0.001),
+            position=(float(low[0] + size[0] / 2), float(low[1] + size[1] / 2), z),
+            opacity=opacity,
+            cast_shadow=False,
+            receive_shadow=False,
+        )
 
     def show_height(self, height: float) -> None:
         """Move the PickAndPlace plane to `height` above the table."""
