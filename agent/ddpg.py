@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from agent import acting
+from agent import checkpoint as ckpt
 from agent.config import TrainConfig
 from agent.networks import Actor, Critic
 from agent.normalizer import Normalizer
@@ -129,3 +130,64 @@ class DDPG:
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"actor_opt": self.actor_opt, "critic_opt": self.critic_opt}
+
+    # -- state (saved by agent.train into checkpoint/ and resume/) ----------------
+    POLICY_PARTS = ("actor", "critic")
+    NORMALIZERS = ("obs_norm", "goal_norm")
+
+    def policy_state(self) -> dict[str, np.ndarray]:
+        """What acting and valuing need: actor, critic and input normalizers (`checkpoint/`)."""
+        out: dict[str, np.ndarray] = {}
+        for name in self.POLICY_PARTS:
+            out.update(ckpt.module_arrays(name, getattr(self, name)))
+        for name in self.NORMALIZERS:
+            out.update(ckpt.normalizer_arrays(name, getattr(self, name)))
+        return out
+
+    def state(self) -> dict[str, np.ndarray]:
+        """Everything the learner needs to go on bit for bit (`resume/`): policy, targets, Adam."""
+        out = self.policy_state()
+        for name in ("actor_target", "critic_target"):
+            out.update(ckpt.module_arrays(name, getattr(self, name)))
+        for name, opt in self.optimizers().items():
+            out.update(optimizer_arrays(name, opt))
+        return out
+
+    def load_policy_state(self, state: dict[str, np.ndarray], source: str) -> None:
+        """Load a policy (transfer, `--init`); the targets start as copies of it."""
+        for name in self.POLICY_PARTS:
+            ckpt.load_module(name, getattr(self, name), state, source)
+        for name in self.NORMALIZERS:
+            ckpt.load_normalizer(name, getattr(self, name), state, source)
+        self.actor_target.load_state_dict(self.actor.state_dict())
+        self.critic_target.load_state_dict(self.critic.state_dict())
+
+    def load_state(self, state: dict[str, np.ndarray], source: str, updates: int) -> None:
+        """Inverse of `state` (names and shapes checked); the working copies follow in place."""
+        for name in (*self.POLICY_PARTS, "actor_target", "critic_target"):
+            ckpt.load_module(name, getattr(self, name), state, source)
+        for name in self.NORMALIZERS:
+            ckpt.load_normalizer(name, getattr(self, name), state, source)
+        for name, opt in self.optimizers().items():
+            load_optimizer_arrays(name, opt, state)
+        self.updates = updates
+
+
+def optimizer_arrays(prefix: str, opt: torch.optim.Optimizer) -> dict[str, np.ndarray]:
+    out = {}
+    for i, st in opt.state_dict()["state"].items():
+        for k, v in st.items():
+            out[f"{prefix}.{i}.{k}"] = v.detach().float().cpu().numpy().reshape(v.shape)
+    return out
+
+
+def load_optimizer_arrays(prefix: str, opt: torch.optim.Optimizer, state: dict[str, np.ndarray]) -> None:
+    sd = opt.state_dict()
+    new_state: dict[int, dict[str, torch.Tensor]] = {}
+    for key, arr in state.items():
+        if not key.startswith(prefix + "."):
+            continue
+        _, i, k = key.split(".", 2)
+        new_state.setdefault(int(i), {})[k] = torch.from_numpy(np.array(arr))
+    sd["state"] = new_state
+    opt.load_state_dict(sd)

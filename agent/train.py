@@ -360,19 +360,8 @@ class Trainer:
         because resuming reads only `resume/`.
         """
         a = self.agent
-        policy = {
-            **ckpt.module_arrays("actor", a.actor),
-            **ckpt.module_arrays("critic", a.critic),
-            **ckpt.normalizer_arrays("obs_norm", a.obs_norm),
-            **ckpt.normalizer_arrays("goal_norm", a.goal_norm),
-        }
-        state = {
-            **policy,
-            **ckpt.module_arrays("actor_target", a.actor_target),
-            **ckpt.module_arrays("critic_target", a.critic_target),
-        }
-        for name, opt in a.optimizers().items():
-            state.update(optimizer_arrays(name, opt))
+        policy = a.policy_state()
+        state = a.state()
         state.update({f"replay.{k}": v for k, v in self.buffer.state().items()})
         counters = {
             "episodes": self.episodes,
@@ -387,23 +376,17 @@ class Trainer:
             "collect_rng": self.collect_rng.bit_generator.state,
             "env_rngs": [e.env.unwrapped.np_random.bit_generator.state for e in self.envs],
         }
-        ckpt.write_tensor_dir(self.run_dir / "resume", state, {"counters": counters})
-        ckpt.write_tensor_dir(self.run_dir / "checkpoint", policy, self.checkpoint_meta())
+        ckpt.write_tensor_dir(self.run_dir / rundir.RESUME, state, {"counters": counters})
+        ckpt.write_tensor_dir(self.run_dir / rundir.CHECKPOINT, policy, self.checkpoint_meta())
 
     def load_resume(self) -> None:
-        state, meta = ckpt.read_tensor_dir(ckpt.resolve_checkpoint(self.run_dir / "resume"))
-        a = self.agent
-        src = str(self.run_dir / "resume")
-        for name in ("actor", "critic", "actor_target", "critic_target"):
-            ckpt.load_module(name, getattr(a, name), state, src)
-        ckpt.load_normalizer("obs_norm", a.obs_norm, state, src)
-        ckpt.load_normalizer("goal_norm", a.goal_norm, state, src)
-        for name, opt in a.optimizers().items():
-            load_optimizer_arrays(name, opt, state)
+        source = self.run_dir / rundir.RESUME
+        state, meta = ckpt.read_tensor_dir(ckpt.resolve_checkpoint(source))
+        self.agent.load_state(state, str(source), updates=meta["counters"]["updates"])
         self.buffer.load_state({k[len("replay.") :]: v for k, v in state.items() if k.startswith("replay.")})
         c = meta["counters"]
         self.episodes, self.env_steps, self.wall = c["episodes"], c["env_steps"], c["wall"]
-        self.update_credit, a.updates, self.evals = c["update_credit"], c["updates"], c["evals"]
+        self.update_credit, self.evals = c["update_credit"], c["evals"]
         self.first_reset, self.train_successes = c["first_reset"], list(c["train_successes"])
         self.rng.bit_generator.state = c["rng"]
         if "collect_rng" in c:  # absent in resume files written before the overlap mode
@@ -411,26 +394,6 @@ class Trainer:
         for e, s in zip(self.envs, c["env_rngs"], strict=True):
             e.env.unwrapped.np_random.bit_generator.state = s
         truncate_metrics(self.run_dir / rundir.METRICS, self.episodes)
-
-
-def optimizer_arrays(prefix: str, opt: torch.optim.Optimizer) -> dict[str, np.ndarray]:
-    out = {}
-    for i, st in opt.state_dict()["state"].items():
-        for k, v in st.items():
-            out[f"{prefix}.{i}.{k}"] = v.detach().float().cpu().numpy().reshape(v.shape)
-    return out
-
-
-def load_optimizer_arrays(prefix: str, opt: torch.optim.Optimizer, state: dict[str, np.ndarray]) -> None:
-    sd = opt.state_dict()
-    new_state: dict[int, dict[str, torch.Tensor]] = {}
-    for key, arr in state.items():
-        if not key.startswith(prefix + "."):
-            continue
-        _, i, k = key.split(".", 2)
-        new_state.setdefault(int(i), {})[k] = torch.from_numpy(np.array(arr))
-    sd["state"] = new_state
-    opt.load_state_dict(sd)
 
 
 def truncate_metrics(path: Path, episodes: int) -> None:
@@ -458,16 +421,11 @@ def load_weights_into(agent: DDPG, path: Path, space: GoalSpace) -> None:
             f"(goal_dim {meta.get('goal_dim')}), which cannot start {space.env}/{space.name} "
             f"(goal_dim {space.dim})"
         )
-    for name in ("actor", "critic"):
-        ckpt.load_module(name, getattr(agent, name), tensors, str(directory))
-    agent.actor_target.load_state_dict(agent.actor.state_dict())
-    agent.critic_target.load_state_dict(agent.critic.state_dict())
-    ckpt.load_normalizer("obs_norm", agent.obs_norm, tensors, str(directory))
-    ckpt.load_normalizer("goal_norm", agent.goal_norm, tensors, str(directory))
+    agent.load_policy_state(tensors, str(directory))
 
 
 def resume_config(run_dir: Path) -> TrainConfig:
-    file = Path(run_dir) / "config.json"
+    file = Path(run_dir) / rundir.CONFIG
     if not file.is_file():
         raise ckpt.CheckpointError(f"{file}: missing; is {run_dir} a run directory?")
     try:
