@@ -29,6 +29,11 @@ MAX_JSON_BYTES = 1 << 20
 MAX_METRICS_BYTES = 8 << 20
 
 
+def run_name(env: str, goal: str, relabel: str, seed: int) -> str:
+    """A run's directory name, e.g. `push-objgrip-futureactual-s0` (CLI, sweeps and lab jobs)."""
+    return f"{env}-{goal}-{relabel}-s{seed}"
+
+
 class UnreadableFile(ValueError):
     """A run file that is not a regular file, too big, or not what it should be."""
 

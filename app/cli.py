@@ -65,6 +65,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
+    from agent.rundir import run_name
     from agent.train import Cancelled, Trainer, resume_config
 
     if args.resume is not None and args.init is not None:
@@ -92,7 +93,7 @@ def _train(args: argparse.Namespace) -> int:
             extra=extra,
             **overrides,
         )
-        run_dir = args.out or Path("runs") / f"{cfg.env}-{cfg.goal}-{cfg.relabel}-s{cfg.seed}"
+        run_dir = args.out or Path("runs") / run_name(cfg.env, cfg.goal, cfg.relabel, cfg.seed)
         if (run_dir / "checkpoint").exists() or (run_dir / "resume").exists():
             print(
                 f"error: {run_dir} already holds a run; use --resume {run_dir} or another --out",

@@ -179,7 +179,8 @@ class JobManager:
 
     def _start(self, spec: JobSpec, cmd: list[str], kind: str, owner: str | None) -> str:
         self.runs_dir.mkdir(parents=True, exist_ok=True)
-        base = f"{spec.env}-{spec.goal}-{spec.relabel}-s{spec.seed}-{time.strftime('%Y%m%d-%H%M%S')}"
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        base = f"{rundir.run_name(spec.env, spec.goal, spec.relabel, spec.seed)}-{stamp}"
         name, k = base, 1
         while (self.runs_dir / name).exists():
             name, k = f"{base}-{k}", k + 1

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agent import rundir
 from agent.config import TrainConfig, preset
 from app.paths import REPO
 from app.train_process import resume_command, train_command
@@ -48,7 +49,7 @@ class RunSpec:
 
     @property
     def name(self) -> str:
-        base = f"{self.env}-{self.goal}-{self.relabel}-s{self.seed}"
+        base = rundir.run_name(self.env, self.goal, self.relabel, self.seed)
         return base + (f"-from-{Path(self.init).name}" if self.init else "")
 
     @property
