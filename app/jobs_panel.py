@@ -24,6 +24,8 @@ from app.widgets import choice, on_user_update, whole_number
 
 log = logging.getLogger("protoge.lab")
 CURVE_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd")
+#: Learning curves: x is training episodes (uPlot reads x as a time axis unless told), y success.
+CURVE_SCALES = {"x": uplot.Scale(time=False), "y": uplot.Scale(auto=False, range=(0.0, 1.0))}
 
 
 def goal_options(env: str) -> list[str]:
@@ -72,6 +74,7 @@ class JobsPanel:
             self.curve = gui.add_uplot(
                 data=(np.zeros(1), np.zeros(1)),
                 series=(uplot.Series(label="episodes"), uplot.Series(label="(no runs)", stroke="gray")),
+                scales=CURVE_SCALES,
                 title="Coarse test success",
                 aspect=1.6,
                 visible=False,
@@ -217,7 +220,7 @@ class JobsPanel:
         with self.client.atomic():  # series and data must change together
             self.curve.series = tuple(series)
             self.curve.data = (xs, *ys)
-            self.curve.scales = {"y": uplot.Scale(auto=False, range=(0.0, 1.0))}
+            self.curve.scales = CURVE_SCALES
             self.curve.visible = True
 
     def _refresh_loop(self) -> None:

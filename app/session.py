@@ -27,7 +27,7 @@ from app import views
 from app.agent_card import agent_card
 from app.compare import CompareView, evaluate_pair, verdicts
 from app.jobs import Agents, JobManager
-from app.jobs_panel import JobsPanel
+from app.jobs_panel import CURVE_SCALES, JobsPanel
 from app.markdown import escape
 from app.playback import FPS, SPEED_RANGE, Playback
 from app.recording import Recorded, Recording, record
@@ -128,7 +128,7 @@ class Session:
                     uplot.Series(label="episodes"),
                     uplot.Series(label="test success", stroke="#1f77b4", width=2),
                 ),
-                scales={"y": uplot.Scale(auto=False, range=(0.0, 1.0))},
+                scales=CURVE_SCALES,
                 title="This agent's training curve (coarse test success)",
                 aspect=2.0,
                 visible=False,
