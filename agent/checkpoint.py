@@ -27,6 +27,7 @@ from safetensors import SafetensorError
 from safetensors.numpy import load as st_load_bytes
 from safetensors.numpy import save as st_save_bytes
 
+from agent import rundir
 from agent.normalizer import Normalizer
 
 FORMAT = "protoge-checkpoint/1"
@@ -122,14 +123,16 @@ def resolve_checkpoint(path: Path) -> Path:
 
 def read_meta(directory: Path) -> dict[str, Any]:
     file = Path(directory) / META
-    if not file.is_file():
-        raise CheckpointError(f"{file}: missing")
-    if file.stat().st_size > MAX_META_BYTES:
-        raise CheckpointError(f"{file}: larger than {MAX_META_BYTES} bytes, refusing to read")
+    try:  # a regular file, capped, never blocking: anyone may have put it in a runs dir
+        data = rundir.read_regular(file, MAX_META_BYTES)
+    except FileNotFoundError:
+        raise CheckpointError(f"{file}: missing") from None
+    except rundir.UnreadableFile as e:
+        raise CheckpointError(f"{file}: {e}") from None
     try:
-        meta = json.loads(file.read_bytes().decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise CheckpointError(f"{file}: not valid JSON ({e})") from None
+        meta = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
+        raise CheckpointError(f"{file}: not valid JSON ({type(e).__name__})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise CheckpointError(f"{file}: not a ProtoGE checkpoint (format must be {FORMAT!r})")
     if not isinstance(meta.get("tensors"), dict) or not isinstance(meta.get("sha256"), str):

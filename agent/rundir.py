@@ -127,9 +127,34 @@ def progress_record(status: str, pid: int, **fields: Any) -> dict[str, Any]:
     return {"status": status, **fields, "pid": pid, "pid_start": process_start_ticks(pid)}
 
 
-def owner_alive(progress: dict[str, Any]) -> bool:
-    """Whether the process that wrote `progress` is still that process."""
+def owner_alive(progress: dict[str, Any], run_dir: Path) -> bool:
+    """Whether the process that wrote `progress` is still that process, training `run_dir`.
+
+    The pid and start time must match, and the process must be ours (same uid) and a
+    `train` command naming this run directory: a record anyone could write by copying a
+    live process's start time from /proc cannot aim a reader at that process.
+    """
     pid, start = progress.get("pid"), progress.get("pid_start")
     if not isinstance(pid, int) or isinstance(pid, bool) or pid <= 0 or not isinstance(start, int):
         return False  # records without a start time cannot be trusted to name a process
-    return process_start_ticks(pid) == start
+    if process_start_ticks(pid) != start:
+        return False
+    try:
+        if os.stat(f"/proc/{pid}").st_uid != os.getuid():
+            return False
+        args = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        cwd = Path(os.readlink(f"/proc/{pid}/cwd"))  # its relative paths are relative to this
+    except OSError:
+        return False
+    argv = [a.decode("utf-8", "replace") for a in args if a]
+    if "train" not in argv:
+        return False
+    here = Path(run_dir).resolve()
+    return any(_same_dir(cwd / a, here) for a in argv)
+
+
+def _same_dir(path: Path, here: Path) -> bool:
+    try:
+        return path.resolve() == here
+    except (OSError, RuntimeError, ValueError):
+        return False

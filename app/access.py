@@ -5,8 +5,8 @@ browser opens can open a websocket to 127.0.0.1, and a websocket that takes any
 Origin and no credential lets that page start processes here. So:
 
 - a random token (or `--token`, or `PROTOGE_LAB_TOKEN`) is printed in the lab's URL;
-  opening `/?token=...` swaps it for an HttpOnly, SameSite=Strict cookie and redirects
-  to `/`, and every other request, the websocket handshake included, must carry it;
+  opening `/?token=...` swaps it for an HttpOnly, SameSite=Strict cookie and a page that
+  reloads `/`, and every other request, the websocket handshake included, must carry it;
 - the websocket handshake must come from the lab's own page: its Origin must be
   `http://` plus the Host it was sent to (another site's page sends its own origin);
 - on loopback, the Host header must name loopback (`127.0.0.1`, `localhost`, `[::1]`),
@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import hmac
 import http
+import re
 import secrets
 import threading
 from collections.abc import Iterator
@@ -34,6 +35,8 @@ from websockets.datastructures import Headers
 from websockets.http11 import Request, Response
 
 LOOPBACK_HOSTS = frozenset({"127.0.0.1", "localhost", "::1"})
+#: What a token may hold: it travels in a URL query and a cookie unescaped.
+TOKEN_PATTERN = re.compile(r"[A-Za-z0-9_-]{16,}")
 TOKEN_ENV = "PROTOGE_LAB_TOKEN"
 _PATCH_LOCK = threading.Lock()
 
@@ -60,7 +63,8 @@ class AccessPolicy:
         host = request.headers.get("Host", "")
         if self.loopback and _hostname(host) not in LOOPBACK_HOSTS:
             return _refuse(http.HTTPStatus.FORBIDDEN, f"Host {host!r} is not this lab's (loopback only)")
-        if request.headers.get("Upgrade", "").lower() == "websocket":
+        upgrade = {v.strip().lower() for h in request.headers.get_all("Upgrade") for v in h.split(",")}
+        if "websocket" in upgrade:  # websockets accepts a list here; so must the check
             origin = request.headers.get("Origin")
             if origin not in (f"http://{host}", f"https://{host}"):
                 return _refuse(http.HTTPStatus.FORBIDDEN, f"websocket from origin {origin!r} refused")
@@ -71,13 +75,22 @@ class AccessPolicy:
             return None
         offered = parse_qs(urlsplit(request.path).query).get("token", [""])[0]
         if offered and hmac.compare_digest(offered.encode(), self.token.encode()):
+            # A page, not a 303: a redirect would stay part of a cross-site navigation (a link
+            # in a chat or a mail), and the SameSite=Strict cookie would not come along. The
+            # page's own reload of `/` is same-site, so the cookie does.
+            body = (
+                b'<!doctype html><meta charset="utf-8"><title>ProtoGE Lab</title>'
+                b'<meta http-equiv="refresh" content="0; url=/"><a href="/">Open the lab</a>'
+            )
             headers = Headers()
-            headers["Location"] = urlsplit(request.path).path or "/"
             headers["Set-Cookie"] = (
                 f"{self.cookie_name}={self.token}; Path=/; HttpOnly; SameSite=Strict; Max-Age=2592000"
             )
-            headers["Content-Length"] = "0"
-            return Response(http.HTTPStatus.SEE_OTHER, "See Other", headers, b"")
+            headers["Content-Type"] = "text/html; charset=utf-8"
+            headers["Cache-Control"] = "no-store"
+            headers["Referrer-Policy"] = "no-referrer"
+            headers["Content-Length"] = str(len(body))
+            return Response(http.HTTPStatus.OK, "OK", headers, body)
         if self._has_cookie(request):
             return None
         return _refuse(

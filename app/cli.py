@@ -174,6 +174,7 @@ def _lab(args: argparse.Namespace) -> int:
     import time
 
     from app.access import LOOPBACK_HOSTS, TOKEN_ENV
+    from app.jobs import DEFAULT_AGENT
     from app.server import Lab
 
     if args.host not in LOOPBACK_HOSTS:
@@ -198,7 +199,7 @@ def _lab(args: argparse.Namespace) -> int:
         read_only=args.read_only,
     )
     agents = lab.agents.list()
-    default = "push-objgrip-futureactual"
+    default = DEFAULT_AGENT
     if args.read_only:
         print("read-only: no tab can start or stop jobs; start them with `protoge train`", file=sys.stderr)
     print(

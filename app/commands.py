@@ -12,25 +12,29 @@ from dataclasses import dataclass
 import numpy as np
 
 
+class Command:
+    """What every command is: the tab's worker looks its handler up by the command's type."""
+
+
 @dataclass(frozen=True)
-class LoadEnv:
+class LoadEnv(Command):
     env: str
     agent: str | None = None
     """Agent to load with it; None picks the env's default."""
 
 
 @dataclass(frozen=True)
-class LoadAgent:
+class LoadAgent(Command):
     name: str
 
 
 @dataclass(frozen=True)
-class SetGoal:
+class SetGoal(Command):
     goal: np.ndarray
 
 
 @dataclass(frozen=True)
-class ClickGoal:
+class ClickGoal(Command):
     """A click ray (world frame); the worker meets it with the table top."""
 
     origin: np.ndarray
@@ -38,95 +42,97 @@ class ClickGoal:
 
 
 @dataclass(frozen=True)
-class SetHeight:
+class SetHeight(Command):
     """PickAndPlace: the height above the table that clicks set goals at."""
 
     height: float
 
 
 @dataclass(frozen=True)
-class RandomGoal:
+class RandomGoal(Command):
     pass
 
 
 @dataclass(frozen=True)
-class Reset:
+class Reset(Command):
     seed: int | None
     """None draws a new seed."""
 
 
 @dataclass(frozen=True)
-class Play:
+class Play(Command):
     pass
 
 
 @dataclass(frozen=True)
-class Pause:
+class Pause(Command):
     pass
 
 
 @dataclass(frozen=True)
-class Step:
+class Step(Command):
     pass
 
 
 @dataclass(frozen=True)
-class Seek:
+class Seek(Command):
     frame: int
 
 
 @dataclass(frozen=True)
-class SetSpeed:
+class SetSpeed(Command):
     speed: float
 
 
 @dataclass(frozen=True)
-class SetAgentB:
+class SetAgentB(Command):
     """Compare: the second agent, shown beside the first ("(none)" stops comparing)."""
 
     name: str
 
 
 @dataclass(frozen=True)
-class Evaluate:
+class Evaluate(Command):
     """Compare: score both agents on `episodes` shared episodes."""
 
     episodes: int
 
 
 @dataclass(frozen=True)
-class ShowValueMap:
+class ShowValueMap(Command):
     show: bool
 
 
 @dataclass(frozen=True)
-class Export:
+class Export(Command):
     """The current rollout (or comparison) as a recording the browser downloads."""
 
 
 @dataclass(frozen=True)
-class Watch:
+class Watch(Command):
     """Follow a running job: load each checkpoint it writes and replay the goal (None: stop)."""
 
     run: str | None
 
 
 @dataclass(frozen=True)
-class RefreshAgents:
+class Tick(Command):
+    """The worker's own: `dt` seconds passed (playback, the headlight)."""
+
+    dt: float
+
+
+@dataclass(frozen=True)
+class EvaluationDone(Command):
+    """An evaluation thread's result, handed to the worker that owns the tab."""
+
+    name_a: str
+    name_b: str
+    result_a: dict
+    result_b: dict
+    seed: int
+
+
+@dataclass(frozen=True)
+class RefreshAgents(Command):
     """A job finished: offer its agent without disturbing the current choice."""
-
-
-Command = (
-    LoadEnv
-    | LoadAgent
-    | SetGoal
-    | ClickGoal
-    | RandomGoal
-    | Reset
-    | Play
-    | Pause
-    | Step
-    | Seek
-    | SetSpeed
-    | RefreshAgents
-)

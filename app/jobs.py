@@ -74,7 +74,6 @@ class JobInfo:
     progress: dict
     metrics: list[dict]
     error: str = ""
-    owner: str | None = None
 
     @property
     def fraction(self) -> float:
@@ -184,7 +183,7 @@ class JobManager:
         name, k = base, 1
         while (self.runs_dir / name).exists():
             name, k = f"{base}-{k}", k + 1
-        run = self.runs_dir / name
+        run = (self.runs_dir / name).resolve()  # the child runs in REPO: give it the full path
         run.mkdir()
         atomic_write_json(
             run / rundir.JOB,
@@ -209,29 +208,27 @@ class JobManager:
         return name
 
     def cancel(self, name: str) -> None:
+        """SIGTERM to the job; the trainer then records "cancelled" and exits."""
         path = safe_child(self.runs_dir, name)
         with self.lock:
             proc = self.procs.get(name)
             if proc is not None and proc.poll() is None:
-                pid = proc.pid
+                self.cancelled.add(name)
+                os.killpg(proc.pid, signal.SIGTERM)  # our child leads its own process group
             else:
                 try:
                     progress = rundir.read_json_object(path / rundir.PROGRESS)
                 except rundir.UnreadableFile:
                     progress = {}
-                if not rundir.owner_alive(progress):
+                if not rundir.owner_alive(progress, path):
                     raise ValueError(f"job {name} is not running (its process is gone)")
-                pid = int(progress["pid"])
-            self.cancelled.add(name)
-            try:  # jobs lead their own process group (start_new_session)
-                os.killpg(pid, signal.SIGTERM)
-            except OSError:
-                os.kill(pid, signal.SIGTERM)
-            if proc is not None:
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+                self.cancelled.add(name)
+                os.kill(int(progress["pid"]), signal.SIGTERM)  # that process only, not a group
+        if proc is not None:  # outside the lock: launches need not wait for this
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
         self._index_at = -1.0
 
     def shutdown(self) -> None:
@@ -280,7 +277,7 @@ class JobManager:
         proc = self.procs.get(info.name)
         recorded = info.progress.get("status")
         if (proc is not None and proc.poll() is None) or (
-            proc is None and recorded == rundir.RUNNING and rundir.owner_alive(info.progress)
+            proc is None and recorded == rundir.RUNNING and rundir.owner_alive(info.progress, info.path)
         ):
             return _replace(info, "running")
         if recorded in (rundir.DONE, rundir.CANCELLED):
@@ -290,7 +287,7 @@ class JobManager:
         if recorded == rundir.FAILED:
             return _replace(info, "failed", str(info.progress.get("error", "")) or _tail(info.path))
         code = proc.returncode if proc is not None else None
-        if code not in (None, 0):
+        if code is not None and code > 0:  # it exited with an error before recording one
             return _replace(info, "failed", _tail(info.path))
         # Killed (SIGKILL, power loss) before it could say so, or never started.
         return _replace(
@@ -302,12 +299,14 @@ _WATCHED = (rundir.CONFIG, rundir.JOB, rundir.PROGRESS, rundir.METRICS, rundir.L
 
 
 def _files_key(path: Path) -> tuple:
-    """(mtime, size, type) of each watched file; a change in any means "read again"."""
+    """(inode, mtime, ctime, size, type) of each watched file; a change in any means "read again".
+
+    The inode catches an atomic replace (temp file + rename) that kept size and mtime."""
     key = []
     for name in _WATCHED:
         try:
             st = os.lstat(path / name)
-            key.append((st.st_mtime_ns, st.st_size, stat.S_IFMT(st.st_mode)))
+            key.append((st.st_ino, st.st_mtime_ns, st.st_ctime_ns, st.st_size, stat.S_IFMT(st.st_mode)))
         except OSError:
             key.append(None)
     return tuple(key)
@@ -316,17 +315,16 @@ def _files_key(path: Path) -> tuple:
 def _read_job(name: str, path: Path) -> JobInfo:
     try:
         config = rundir.read_json_object(path / rundir.CONFIG)
-        job = rundir.read_json_object(path / rundir.JOB)
+        rundir.read_json_object(path / rundir.JOB)  # its owner and command are for people; odd is unreadable
         progress = rundir.read_json_object(path / rundir.PROGRESS)
         metrics = rundir.read_metrics(path / rundir.METRICS)
     except rundir.UnreadableFile as e:
         return JobInfo(name, path, f"unreadable ({e})", {}, {}, [])
-    owner = job.get("owner")
-    return JobInfo(name, path, "", config, progress, metrics, owner=owner if isinstance(owner, str) else None)
+    return JobInfo(name, path, "", config, progress, metrics)
 
 
 def _replace(info: JobInfo, status: str, error: str = "") -> JobInfo:
-    return JobInfo(info.name, info.path, status, info.config, info.progress, info.metrics, error, info.owner)
+    return JobInfo(info.name, info.path, status, info.config, info.progress, info.metrics, error)
 
 
 def _tail(path: Path) -> str:

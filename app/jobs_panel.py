@@ -90,6 +90,9 @@ class JobsPanel:
         self.watch_btn.on_click(lambda _: self._watch())
         self.unwatch_btn.on_click(lambda _: self.on_watch(None))
         self.thread = threading.Thread(target=self._refresh_loop, daemon=True)
+        self._refresh_lock = threading.Lock()  # the refresh thread and button callbacks both refresh
+
+    def start(self) -> None:
         self.thread.start()
 
     def _env_changed(self) -> None:
@@ -139,7 +142,7 @@ class JobsPanel:
                 raise ValueError("this lab is read-only: only its operator stops jobs")
             self.jobs.cancel(name)
             self.message(f"Cancelled {escape(name)}")
-        except ValueError as e:
+        except (ValueError, OSError) as e:
             self.message(f"**Refused:** {escape(str(e))}")
         self.refresh()
 
@@ -157,6 +160,10 @@ class JobsPanel:
         self._last_key = None  # redraw at the next refresh
 
     def refresh(self) -> None:
+        with self._refresh_lock:
+            self._refresh()
+
+    def _refresh(self) -> None:
         jobs = self.jobs.list()
         key = [(j.name, j.status, j.progress.get("episodes"), len(j.metrics)) for j in jobs]
         if key == self._last_key:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import viser
 
-from app.access import LOOPBACK_HOSTS, AccessPolicy, guarded_viser, new_token
+from app.access import LOOPBACK_HOSTS, TOKEN_PATTERN, AccessPolicy, guarded_viser, new_token
 from app.jobs import Agents, JobManager
 from app.paths import REPO
 from app.scene_cache import SceneCache
@@ -40,8 +40,11 @@ class Lab:
         loopback = host in LOOPBACK_HOSTS
         if no_token and not loopback:
             raise ValueError(f"--no-token is for loopback only; binding {host} needs the token")
-        if token is not None and len(token) < 16:
-            raise ValueError("the access token must be at least 16 characters")
+        if token is not None and not TOKEN_PATTERN.fullmatch(token):
+            raise ValueError(
+                "the access token must be at least 16 characters of A-Z, a-z, 0-9, '-' and '_' "
+                "(it travels in a URL and a cookie)"
+            )
         self.access = AccessPolicy(None if no_token else (token or new_token()), loopback)
         self.read_only = read_only
         self.help_text = HELP.read_text(encoding="utf-8")
@@ -50,6 +53,8 @@ class Lab:
         self.jobs = JobManager(self.runs_dir, self.agents, max_running=max_jobs)
         self.scenes = SceneCache()
         self.sessions: dict[int, Session] = {}
+        # viser may run a tab's disconnect before its connect has finished: remember it.
+        self._gone: set[int] = set()
         self._lock = threading.Lock()
         with guarded_viser(self.access):
             self.server = viser.ViserServer(host=host, port=port, label="ProtoGE Lab", verbose=False)
@@ -75,11 +80,18 @@ class Lab:
     def _connect(self, client: viser.ClientHandle) -> None:
         session = self.new_session(client)
         with self._lock:
-            self.sessions[client.client_id] = session
+            gone = client.client_id in self._gone
+            self._gone.discard(client.client_id)
+            if not gone:
+                self.sessions[client.client_id] = session
+        if gone:  # the tab closed while its session was being built
+            session.close()
 
     def _disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
             session = self.sessions.pop(client.client_id, None)
+            if session is None:
+                self._gone.add(client.client_id)
         if session is not None:
             session.close()
 

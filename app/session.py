@@ -30,7 +30,7 @@ from app.jobs import Agents, JobManager
 from app.jobs_panel import CURVE_SCALES, JobsPanel
 from app.markdown import escape
 from app.playback import FPS, SPEED_RANGE, Playback
-from app.recording import Recorded, Recording, record
+from app.recording import Recorded, record
 from app.scene_cache import SceneCache
 from app.simulator import GoalError, Rollout, Simulator
 from app.value_map import ValueMap, value_map
@@ -80,7 +80,8 @@ class Session:
         self.watching: str | None = None  # a running job's run name
         self.watched_stamp: int | None = None  # its checkpoint's meta.json mtime, last loaded
         self.watch_checked = 0.0
-        self.last_export: Recording | None = None
+        self._camera_lock = threading.Lock()
+        self._camera: tuple[np.ndarray, np.ndarray] | None = None  # the latest view, for the headlight
         self.value_layer = None
         self.value_map: ValueMap | None = None
         self.last_evaluation: tuple[dict, dict] | None = None
@@ -98,6 +99,7 @@ class Session:
                 self.show_message,
                 lambda: self.enqueue(cmd.RefreshAgents()),
                 can_run_jobs,
+                on_watch=lambda run: self.enqueue(cmd.Watch(run)),
             )
         with tabs.add_tab("Help"):
             self.help_md = client.gui.add_markdown(help_text)
@@ -108,10 +110,13 @@ class Session:
         client.camera.up_direction = (0.0, 0.0, 1.0)
         client.camera.on_update(self._on_camera)
         client.scene.on_click()(self._on_scene_click)
+        self._handler_table = self._handlers()
         self.worker = threading.Thread(target=self._work, name=f"tab-{client.client_id}", daemon=True)
-        self.worker.start()
         env = agents.default_env()
         self.enqueue(cmd.LoadEnv(env, agents.default_agent(env)))
+        # Threads start last, so a failure above leaves nothing running.
+        self.worker.start()
+        self.jobs_panel.start()
 
     # -- GUI: callbacks validate and enqueue ----------------------------------
     def _build_gui(self) -> None:
@@ -219,13 +224,10 @@ class Session:
         self.commands.put(command)
 
     def _on_camera(self, camera: Any) -> None:
-        """MuJoCo's headlight shines along the view, so it follows this tab's camera."""
-        scene = self.mj_scene
-        if scene is not None:
-            try:
-                scene.follow_camera(np.asarray(camera.position), np.asarray(camera.look_at))
-            except Exception:  # the scene was replaced or the tab is closing
-                log.debug("headlight update skipped", exc_info=True)
+        """MuJoCo's headlight shines along the view: keep the latest view for the worker to apply
+        (a drag sends dozens a second; only the last one matters)."""
+        with self._camera_lock:
+            self._camera = (np.asarray(camera.position, dtype=np.float64), np.asarray(camera.look_at))
 
     def _on_scene_click(self, event: Any) -> None:
         """Intersect the click ray with the table top (PickAndPlace: plus the height slider)."""
@@ -246,20 +248,24 @@ class Session:
                 command = self.commands.get(timeout=timeout)
             except queue.Empty:
                 command = None
-            now = time.perf_counter()
             if command is not None:
                 self._run(command)
-            if self.playback.advance(now - last):
-                self._show_frame(self.playback.frame)
+                last = time.perf_counter()  # a slow command (a rollout) does not skip frames
+            now = time.perf_counter()
+            self._run(cmd.Tick(now - last), queued=False)
             if self.watching is not None and now - self.watch_checked >= WATCH_EVERY_S:
                 self.watch_checked = now
                 self._run(cmd.Watch(self.watching), queued=False)
             last = now
+        # The worker owns the simulator: it closes it, never another thread mid-rollout.
+        if self.sim is not None:
+            self.sim.close()
+            self.sim = None
 
     def _run(self, command: Any, queued: bool = True) -> None:
         """Run one command; its failure is shown in the tab, never raised out of the worker."""
         try:
-            self._handlers()[type(command)](command)
+            self._handler_table[type(command)](command)
         except (GoalError, CheckpointError, ValueError) as e:
             self.show_message(f"**Refused:** {e}")
         except Exception as e:  # keep the tab alive whatever one command does
@@ -289,6 +295,8 @@ class Session:
             cmd.ShowValueMap: self._show_value_map,
             cmd.Export: lambda c: self._export(),
             cmd.Watch: lambda c: self._watch(c.run),
+            cmd.Tick: self._tick,
+            cmd.EvaluationDone: self._evaluation_done,
             cmd.Evaluate: lambda c: self._evaluate(c.episodes),
         }
 
@@ -489,6 +497,15 @@ class Session:
             text = verdicts(r, rb, k)
         self.result.content = text
 
+    def _tick(self, c: cmd.Tick) -> None:
+        """Between commands: move playback on, and the headlight to the latest view."""
+        if self.playback.advance(c.dt):
+            self._show_frame(self.playback.frame)
+        with self._camera_lock:
+            view, self._camera = self._camera, None
+        if view is not None and self.mj_scene is not None:
+            self.mj_scene.follow_camera(*view)
+
     def _watch(self, run: str | None) -> None:
         """Follow a job: when its checkpoint changed, load it as agent A and replay the goal."""
         if run is None:
@@ -539,7 +556,6 @@ class Session:
         stem = f"protoge-{self.sim.env_name}-seed{self.rollout.seed}" + ("-compare" if b else "")
         self.client.send_file_download(f"{stem}.html", rec.html.encode("utf-8"))
         self.client.send_file_download(f"{stem}.viser", rec.viser_bytes)
-        self.last_export = rec
         self.show_message(f"Exported **{stem}.html** (plays in any browser, no server) and {stem}.viser")
 
     def _show_value_map(self, c: cmd.ShowValueMap) -> None:
@@ -624,31 +640,34 @@ class Session:
             self.eval_bar.value = 100.0 * fraction
 
         def run() -> None:
+            """Its own envs and read-only policies; the result goes back to the worker as a command."""
             try:
                 ra, rb = evaluate_pair(a, b, episodes, seed, progress)
             except _TabClosed:
                 return
             except Exception as e:  # shown, never raised into a dead thread
-                self.eval_md.content = f"**Error:** {type(e).__name__}: {e}"
+                self.eval_md.content = f"**Error:** {type(e).__name__}: {escape(str(e))}"
                 return
-            self.eval_md.content = (
-                f"| agent | coarse success | final distance |\n|---|---|---|\n"
-                f"| A: {escape(str(name_a))} | {ra['success_rate']:.2f} | {ra['final_distance']:.3f} |\n"
-                f"| B: {escape(str(name_b))} | {rb['success_rate']:.2f} | {rb['final_distance']:.3f} |\n\n"
-                f"{episodes} episodes, start seeds {seed}..{seed + episodes - 1}, the same for both."
-            )
-            self.last_evaluation = (ra, rb)
+            self.enqueue(cmd.EvaluationDone(str(name_a), str(name_b), ra, rb, seed))
 
         self.evaluation = threading.Thread(target=run, name=f"evaluate-{self.client.client_id}", daemon=True)
         self.evaluation.start()
 
+    def _evaluation_done(self, c: cmd.EvaluationDone) -> None:
+        ra, rb, n, seed = c.result_a, c.result_b, c.result_a["episodes"], c.seed
+        self.eval_md.content = (
+            f"| agent | coarse success | final distance |\n|---|---|---|\n"
+            f"| A: {escape(c.name_a)} | {ra['success_rate']:.2f} | {ra['final_distance']:.3f} |\n"
+            f"| B: {escape(c.name_b)} | {rb['success_rate']:.2f} | {rb['final_distance']:.3f} |\n\n"
+            f"{n} episodes, start seeds {seed}..{seed + n - 1}, the same for both."
+        )
+        self.last_evaluation = (ra, rb)
+
     def close(self) -> None:
         self.closed.set()
         self.jobs_panel.close()
-        self.worker.join(timeout=5)
-        if self.sim is not None:
-            self.sim.close()
-            self.sim = None
+        if self.worker.is_alive():
+            self.worker.join(timeout=30)  # it closes the simulator as it exits
 
 
 class _TabClosed(Exception):

@@ -58,8 +58,8 @@ def test_page_needs_the_token_then_a_cookie(lab):
     assert resp.status == 403 and b"token" in body
     resp, _ = _get(lab, "/?token=wrong-token-of-same-length-xx")
     assert resp.status == 403
-    resp, _ = _get(lab, f"/?token={TOKEN}")
-    assert resp.status == 303 and resp.getheader("Location") == "/"
+    resp, body = _get(lab, f"/?token={TOKEN}")
+    assert resp.status == 200 and b'url=/"' in body  # a page that reloads `/`, now same-site
     set_cookie = resp.getheader("Set-Cookie")
     assert set_cookie.startswith(cookie(lab)) and "HttpOnly" in set_cookie and "SameSite=Strict" in set_cookie
     resp, body = _get(lab, "/", {"Cookie": cookie(lab)})
@@ -88,6 +88,20 @@ def test_websocket_from_another_origin_or_without_token_is_refused(lab):
     assert e.value.response.status_code == 403
 
 
+def test_an_upgrade_header_list_is_still_a_websocket_for_the_checks(lab):
+    from websockets.datastructures import Headers
+    from websockets.http11 import Request
+
+    port = lab.server.get_port()
+    headers = Headers()
+    headers["Host"] = f"127.0.0.1:{port}"
+    headers["Upgrade"] = "websocket, foo"
+    headers["Origin"] = "http://evil.example"
+    headers["Cookie"] = cookie(lab)
+    refused = lab.access.check(Request("/", headers))
+    assert refused is not None and refused.status_code == 403 and b"origin" in refused.body
+
+
 def test_websocket_with_the_token_from_the_labs_page_gets_a_session(lab):
     own = f"http://127.0.0.1:{lab.server.get_port()}"
     with _ws(lab, own, cookie(lab)) as ws:
@@ -100,6 +114,8 @@ def test_no_token_is_loopback_only(tmp_path):
         Lab(host="0.0.0.0", port=free_port(), runs_dir=tmp_path, no_token=True)
     with pytest.raises(ValueError, match="16 characters"):
         Lab(port=free_port(), runs_dir=tmp_path, token="short")
+    with pytest.raises(ValueError, match="URL and a cookie"):
+        Lab(port=free_port(), runs_dir=tmp_path, token="has spaces; and=semicolons")
 
 
 def test_a_read_only_lab_offers_no_launch_or_cancel(tmp_path, tiny_checkpoints):

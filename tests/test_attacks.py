@@ -92,11 +92,42 @@ def test_stale_running_record_is_stopped_and_cancel_never_signals_a_stranger(lab
         stranger.kill()
 
 
-def test_a_live_record_names_its_process_by_pid_and_start_time():
-    me = os.getpid()
-    assert rundir.owner_alive(rundir.progress_record("running", me))
-    assert not rundir.owner_alive({**rundir.progress_record("running", me), "pid_start": 0})
-    assert not rundir.owner_alive({"pid": True, "pid_start": 0})
+def test_a_live_record_names_its_trainer_by_pid_start_time_and_command(tmp_path):
+    run, other = tmp_path / "run", tmp_path / "other"
+    run.mkdir()
+    other.mkdir()
+    # Stands in for `protoge train --out RUN`: what /proc shows of a trainer.
+    fake = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)", "train", "--out", str(run)])
+    try:
+        assert wait_for(lambda: rundir.process_start_ticks(fake.pid) is not None, 5)
+        record = rundir.progress_record("running", fake.pid)
+        assert rundir.owner_alive(record, run)
+        assert not rundir.owner_alive(record, other)  # a forged record copying its start time
+        assert not rundir.owner_alive({**record, "pid_start": record["pid_start"] + 1}, run)
+        assert not rundir.owner_alive({"pid": True, "pid_start": 0}, run)
+        me = rundir.progress_record("running", os.getpid())  # live, ours, but not a trainer
+        assert not rundir.owner_alive(me, run)
+    finally:
+        fake.kill()
+
+
+def test_a_forged_record_with_a_real_start_time_cannot_aim_cancel(lab):
+    stranger = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        assert wait_for(lambda: rundir.process_start_ticks(stranger.pid) is not None, 5)
+        forged = {
+            "status": "running",
+            "pid": stranger.pid,
+            "pid_start": rundir.process_start_ticks(stranger.pid),
+        }
+        _fake_run(lab.runs_dir, "forged", forged)
+        assert {j.name: j.status for j in lab.jobs.list(fresh=True)}["forged"] == "stopped"
+        with pytest.raises(ValueError, match="not running"):
+            lab.jobs.cancel("forged")
+        time.sleep(0.2)
+        assert stranger.poll() is None
+    finally:
+        stranger.kill()
 
 
 def test_fifo_and_malformed_files_mark_one_run_unreadable_and_block_nothing(lab):

@@ -34,7 +34,6 @@ def test_click_a_goal_and_play_in_chromium(tmp_path):
             assert wait_for(lambda: lab.sessions and next(iter(lab.sessions.values())).sim is not None, 30)
             session = next(iter(lab.sessions.values()))
             session.wait_idle()
-            label_agent = session.agent_name
             page.wait_for_timeout(1500)  # let WebGL draw the meshes
             page.screenshot(path=str(shots / "lab-start.png"))
             pixels = np.asarray(Image.open(shots / "lab-start.png").convert("L"), dtype=np.float64)
@@ -72,11 +71,7 @@ def test_click_a_goal_and_play_in_chromium(tmp_path):
             session.enqueue(cmd.ShowValueMap(False))
 
             # Compare: agent B beside A, both verdicts on the page, as the server computed them.
-            b = (
-                "push-obj-futureactual"
-                if "push-obj-futureactual" in lab.agents.names("push")
-                else label_agent
-            )
+            b = "push-obj-futureactual"  # the shipped OBJ baseline beside the default OBJGRIP agent
             page.get_by_role("tab", name="Compare").click()
             session.enqueue(cmd.SetAgentB(b))
             session.wait_idle()

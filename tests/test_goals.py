@@ -112,9 +112,10 @@ def test_all_accepts_any_resting_pose_of_the_cube_at_its_target(env):
     moving = state.copy()
     moving[14] = 0.06  # the object still moving (velp x dt) is not at rest
     assert not space.success(moving, space.protoge(coarse))
-    apart = state.copy()
-    apart[6] += 0.11  # object - gripper beyond what the two position criteria allow
-    assert not space.success(apart, space.protoge(coarse))
+    grip_off = state.copy()
+    grip_off[0:3] += 0.06  # the gripper away from its target (object - gripper follows it)
+    grip_off[6:9] -= 0.06
+    assert not space.success(grip_off, space.protoge(coarse))
 
 
 def test_reward_is_sparse_float32():

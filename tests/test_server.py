@@ -1,6 +1,7 @@
 """The lab's handlers without a browser: goals, rollouts, jobs, several sessions."""
 
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -36,7 +37,8 @@ def test_session_starts_on_the_default_agent(lab):
         assert len(s.mj_scene.frames) == len(lab.scenes.get("push").bodies)
         assert s.mj_scene.headlight is not None  # Fetch keeps MuJoCo's headlight on
         s.client.camera.move((1.3, 2.0, 0.5), (1.3, 0.75, 0.5))  # the user orbits to the side
-        np.testing.assert_allclose(s.mj_scene.headlight.position, (0.0, 5.0, 0.0), atol=1e-9)
+        # The worker applies the latest view on its next tick.
+        assert wait_for(lambda: np.allclose(s.mj_scene.headlight.position, (0.0, 5.0, 0.0), atol=1e-9), 5)
         assert s.help_md.content == lab.help_text and "Protoge" in lab.help_text
     finally:
         s.close()
@@ -430,7 +432,12 @@ def test_watch_a_job_learn_loads_each_new_checkpoint(lab):
     name = lab.jobs.launch(JobSpec(env="reach", goal="grip", episodes=5000, extra_args=TINY))
     s = session(lab)
     try:
-        s.enqueue(cmd.Watch(name))
+        panel = s.jobs_panel
+        assert wait_for(lambda: name in lab.jobs.running(), 30)
+        panel.refresh()
+        panel.cancel_dd.value = name
+        for cb in panel.watch_btn._impl.update_cb:  # the user clicks "Watch job learn"
+            cb(SimpleNamespace(client=object(), target=panel.watch_btn))
         ckpt_meta = lab.runs_dir / name / "checkpoint" / "meta.json"
         assert wait_for(lambda: ckpt_meta.exists(), 60)
         assert wait_for(lambda: s.agent_name == f"runs/{name}" and s.rollout is not None, 30), (
@@ -442,7 +449,8 @@ def test_watch_a_job_learn_loads_each_new_checkpoint(lab):
         # The job writes its next checkpoint: the tab loads it by itself, and the mark follows.
         assert wait_for(lambda: s.jobs_panel._mark is not None and s.jobs_panel._mark[1] > mark[1], 60)
         assert wait_for(lambda: s.policy is not None and s.policy.meta["episodes"] > mark[1], 10)
-        s.enqueue(cmd.Watch(None))
+        for cb in panel.unwatch_btn._impl.update_cb:
+            cb(SimpleNamespace(client=object(), target=panel.unwatch_btn))
         s.wait_idle()
         assert s.watching is None and s.jobs_panel._mark is None
     finally:

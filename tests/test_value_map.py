@@ -1,6 +1,7 @@
 """The value map: one batched critic pass that ranks goals as real rollouts do."""
 
 import numpy as np
+import pytest
 
 from agent.policy import load_policy
 from app.simulator import Simulator
@@ -25,10 +26,11 @@ def test_rank_correlation():
     assert abs(rank_correlation([1, 1, 2, 2], [0, 1, 0, 1])) < 1e-12
 
 
-def test_the_shipped_push_agents_values_rank_goals_as_its_rollouts_do():
+@pytest.mark.parametrize("start", [7, 11])
+def test_the_shipped_push_agents_values_rank_goals_as_its_rollouts_do(start):
     policy = load_policy(REPO / "checkpoints" / "push-objgrip-futureactual")
     sim = Simulator("push")
-    sim.reset(7)
+    sim.reset(start)
     vm = value_map(policy, sim, n=5)
     assert vm.values.shape == (5, 5) and np.all(vm.values <= 0) and np.all(vm.values >= -50)
     image = vm.image()
