@@ -7,17 +7,19 @@ unmodified env (the shipped OBJGRIP agent by default, which solves Push) and, on
 final step, measures every ALL dim against the ALL Protoge of the episode's coarse goal.
 
     python bench/all_criteria.py --agent checkpoints/push-objgrip-futureactual --episodes 100
+    python bench/all_criteria.py --agent checkpoints/push-objgrip-futureactual --space all-paper
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 
 import numpy as np
 
 from agent.envs import EPISODE_STEPS, make_env
-from agent.goals import OBS_NAMES, goal_space
+from agent.goals import FEATURE_THRESHOLD, OBS_NAMES, Criterion, GoalSpace, goal_space
 from agent.policy import load_policy
 
 
@@ -37,9 +39,17 @@ def final_states(agent: str, episodes: int, seed: int) -> tuple[np.ndarray, np.n
     return np.array(obs_all), np.array(goals), np.array(succ)
 
 
-def criteria_report(env: str, space_name: str, obs: np.ndarray, coarse_goal: np.ndarray) -> dict:
+def paper_all(env: str) -> GoalSpace:
+    """ALL with the paper's hard-coded thresholds: element-wise 0.05 on every dim it adds
+    (object_rel_pos, fingers, Euler angles, velocities), for comparison on the same states."""
+    space = goal_space(env, "all")
+    others = tuple(i for i in range(25) if i not in (*range(0, 3), *range(3, 6)))
+    criteria = (space.criteria[0], space.criteria[1], Criterion(others, "linf", FEATURE_THRESHOLD))
+    return dataclasses.replace(space, criteria=criteria)
+
+
+def criteria_report(space: GoalSpace, obs: np.ndarray, coarse_goal: np.ndarray) -> dict:
     """Per criterion: share of states that meet it; per dim: share within threshold and median |diff|."""
-    space = goal_space(env, space_name)
     ach, goal = space.achieved(obs), space.protoge(coarse_goal)
     crits = {}
     dims = {}
@@ -69,19 +79,24 @@ def criteria_report(env: str, space_name: str, obs: np.ndarray, coarse_goal: np.
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--agent", default="checkpoints/push-objgrip-futureactual")
-    p.add_argument("--space", default="all", help="the goal space whose Protoge final states are checked on")
+    p.add_argument(
+        "--space",
+        default="all",
+        help="goal space whose Protoge final states are checked on ('all-paper': "
+        "ALL with the paper's thresholds)",
+    )
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=123)
     args = p.parse_args()
-    policy_env = load_policy(args.agent).env
+    env = load_policy(args.agent).env
+    space = paper_all(env) if args.space == "all-paper" else goal_space(env, args.space)
     obs, goals, succ = final_states(args.agent, args.episodes, args.seed)
     out = {
         "agent": args.agent,
+        "space": args.space,
         "coarse_success": float(succ.mean()),
-        "all_final_states": criteria_report(policy_env, args.space, obs, goals),
-        "coarse_successes_only": criteria_report(policy_env, args.space, obs[succ], goals[succ])
-        if succ.any()
-        else None,
+        "all_final_states": criteria_report(space, obs, goals),
+        "coarse_successes_only": criteria_report(space, obs[succ], goals[succ]) if succ.any() else None,
     }
     print(json.dumps(out, indent=1))
 
