@@ -104,6 +104,11 @@ class ShowValueMap(Command):
 
 
 @dataclass(frozen=True)
+class SuccessMap(Command):
+    """Real rollouts from the current start to a coarse grid of goals."""
+
+
+@dataclass(frozen=True)
 class Export(Command):
     """The current rollout (or comparison) as a recording the browser downloads."""
 

@@ -33,7 +33,7 @@ from app.playback import FPS, SPEED_RANGE, Playback
 from app.recording import Recorded, record
 from app.scene_cache import SceneCache
 from app.simulator import GoalError, Rollout, Simulator
-from app.value_map import ValueMap, value_map
+from app.value_map import ValueMap, goal_grid, success_map, value_map
 from app.widgets import finite_number, on_user_update, whole_number
 from scenes.markers import GoalMarkers, GoalRegion
 from scenes.viser_scene import MujocoScene
@@ -41,6 +41,7 @@ from scenes.viser_scene import MujocoScene
 log = logging.getLogger("protoge.lab")
 MAX_SEED = 2**31 - 1
 VALUE_MAP_CELLS = 24
+SUCCESS_MAP_CELLS = 5
 WATCH_EVERY_S = 2.0  # how often a watching tab looks for its job's next checkpoint
 GOAL_LIMIT = 100.0  # metres: anything beyond is a typing error, refused before the range check
 
@@ -83,6 +84,7 @@ class Session:
         self._camera_lock = threading.Lock()
         self._camera: tuple[np.ndarray, np.ndarray] | None = None  # the latest view, for the headlight
         self.value_layer = None
+        self.success_layer = None
         self.value_map: ValueMap | None = None
         self.last_evaluation: tuple[dict, dict] | None = None
         self.rng = np.random.default_rng()
@@ -164,6 +166,8 @@ class Session:
                 "For the current start state, the agent's value of each goal in the red range: "
                 "V(s0, g) = Q(s0, pi(s0, protoge(g)), protoge(g)). Click the map to set a goal."
             )
+            self.success_btn = gui.add_button("Success map: real rollouts to a 5x5 grid of goals")
+            self.success_bar = gui.add_progress_bar(0.0, visible=False)
 
         on_user_update(self.env_dd, lambda v: self._user(lambda: cmd.LoadEnv(_env_name(v))))
         on_user_update(self.agent_dd, lambda v: self._user(lambda: cmd.LoadAgent(str(v))))
@@ -185,6 +189,7 @@ class Session:
         self.pause_btn.on_click(lambda _: self.enqueue(cmd.Pause()))
         self.step_btn.on_click(lambda _: self.enqueue(cmd.Step()))
         self.export_btn.on_click(lambda _: self.enqueue(cmd.Export()))
+        self.success_btn.on_click(lambda _: self.enqueue(cmd.SuccessMap()))
 
     def _build_compare_gui(self) -> None:
         gui = self.client.gui
@@ -296,6 +301,7 @@ class Session:
             cmd.Export: lambda c: self._export(),
             cmd.Watch: lambda c: self._watch(c.run),
             cmd.Tick: self._tick,
+            cmd.SuccessMap: lambda c: self._success_map(),
             cmd.EvaluationDone: self._evaluation_done,
             cmd.Evaluate: lambda c: self._evaluate(c.episodes),
         }
@@ -558,12 +564,40 @@ class Session:
         self.client.send_file_download(f"{stem}.viser", rec.viser_bytes)
         self.show_message(f"Exported **{stem}.html** (plays in any browser, no server) and {stem}.viser")
 
+    def _success_map(self) -> None:
+        """Ground truth for the value map: where the agent really gets, from this start."""
+        if self.policy is None or self.sim is None:
+            raise ValueError("pick an agent first")
+        if self.success_layer is not None:
+            self.success_layer.remove()
+            self.success_layer = None
+        n = SUCCESS_MAP_CELLS
+        z = float(self.sim.low[2]) + (self.click_height if self.sim.env_name == "pickandplace" else 0.0)
+        self.success_bar.visible, self.success_bar.value = True, 0.0
+        reached, steps = success_map(
+            self.policy, self.sim, n, z, progress=lambda f: setattr(self.success_bar, "value", 100.0 * f)
+        )
+        points = goal_grid(self.sim.coarse, self.sim.low, self.sim.high, self.sim.goal, n, z)[:, :3]
+        colors = np.where(reached.reshape(-1, 1), [[40, 200, 90]], [[230, 40, 40]]).astype(np.uint8)
+        self.success_layer = self.client.scene.add_point_cloud(
+            "/success_map", points.astype(np.float32), colors, point_size=0.02, point_shape="circle"
+        )
+        self._set_poses(self.sim.start_poses())  # the rollouts moved the bodies' data, not the view
+        self.value_md.content = (
+            f"Success map (start seed {self.start_seed}): **{int(reached.sum())}/{n * n}** goals reached "
+            f"(green), {n * n - int(reached.sum())} missed (red); median {int(np.median(steps))} steps "
+            "until the goal first held."
+        )
+
     def _show_value_map(self, c: cmd.ShowValueMap) -> None:
         self.value_shown = c.show
         self._refresh_value_map()
 
     def _refresh_value_map(self) -> None:
         """Recompute the heat-map for the current start, agent and height (one batched pass)."""
+        if self.success_layer is not None:  # it was for another start or agent
+            self.success_layer.remove()
+            self.success_layer = None
         if self.value_layer is not None:
             self.value_layer.remove()
             self.value_layer, self.value_map = None, None

@@ -456,3 +456,17 @@ def test_watch_a_job_learn_loads_each_new_checkpoint(lab):
     finally:
         s.close()
         lab.jobs.cancel(name)
+
+
+def test_success_map_marks_reached_and_missed_goals(lab):
+    s = session(lab)
+    try:
+        s.enqueue(cmd.SuccessMap())
+        s.wait_idle(timeout=120)
+        assert s.success_layer is not None and s.success_layer.points.shape == (25, 3)
+        assert s.success_bar.value == 100.0 and "/25** goals reached" in s.value_md.content
+        s.enqueue(cmd.Reset(5))  # another start: the map was for the old one
+        s.wait_idle()
+        assert s.success_layer is None
+    finally:
+        s.close()
