@@ -1,7 +1,7 @@
 """The training loop: N lockstep envs, HER relabelling, DDPG, evaluation, checkpoints.
 
 A run directory holds `config.json`, `metrics.jsonl` (one line per evaluation),
-`progress.json` (for the lab's progress bar), `checkpoint/` (what a policy needs) and
+`progress.json` (status and counters, for whatever shows the run), `checkpoint/` (what a policy needs) and
 `resume/` (buffer, optimizers, targets and RNG states, for `--resume`). Checkpoints
 and resume state are written together at episode-batch boundaries, so a resumed run
 continues bit-identically from the last one.

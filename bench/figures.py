@@ -4,6 +4,8 @@
     .venv/bin/protoge sweep experiments/fig3-pickandplace-reduced.json --workers 2
     .venv/bin/protoge sweep experiments/fig3-slide-reduced.json --workers 2
     .venv/bin/protoge sweep experiments/fig4-pushandreach-reduced.json --workers 2
+    .venv/bin/protoge sweep experiments/all-push.json --workers 2          # ALL after the criteria change
+    .venv/bin/protoge sweep experiments/all-pickandplace.json --workers 1
     .venv/bin/python bench/figures.py
 
 Only runs that exist are plotted; an unfinished run's curve simply ends early.
@@ -48,6 +50,20 @@ FIGURES = [
         "docs/fig4-pushandreach.png",
         "Figure 4 (reduced): PushAndReach, scratch vs transfer from Push",
         "experiments/fig4-pushandreach-reduced.json",
+    ),
+    (
+        "all-push",
+        "runs/all-push",
+        "docs/all-push.png",
+        "ALL (state-goal) after the criteria change: FetchPush, cpu preset",
+        "experiments/all-push.json",
+    ),
+    (
+        "all-pickandplace",
+        "runs/all-pickandplace",
+        "docs/all-pickandplace.png",
+        "ALL (state-goal) after the criteria change: FetchPickAndPlace, cpu preset",
+        "experiments/all-pickandplace.json",
     ),
 ]
 
