@@ -25,6 +25,7 @@ from agent.policy import Policy, load_policy
 from app import commands as cmd
 from app import views
 from app.agent_card import agent_card
+from app.belief_layers import BeliefLayers
 from app.compare import CompareView, evaluate_pair, verdicts
 from app.jobs import Agents, JobManager
 from app.jobs_panel import CURVE_SCALES, JobsPanel
@@ -33,15 +34,12 @@ from app.playback import FPS, SPEED_RANGE, Playback
 from app.recording import Recorded, record
 from app.scene_cache import SceneCache
 from app.simulator import GoalError, Rollout, Simulator
-from app.value_map import ValueMap, goal_grid, success_map, value_map
 from app.widgets import finite_number, on_user_update, whole_number
 from scenes.markers import GoalMarkers, GoalRegion
 from scenes.viser_scene import MujocoScene
 
 log = logging.getLogger("protoge.lab")
 MAX_SEED = 2**31 - 1
-VALUE_MAP_CELLS = 24
-SUCCESS_MAP_CELLS = 5
 WATCH_EVERY_S = 2.0  # how often a watching tab looks for its job's next checkpoint
 GOAL_LIMIT = 100.0  # metres: anything beyond is a typing error, refused before the range check
 
@@ -83,9 +81,6 @@ class Session:
         self.watch_checked = 0.0
         self._camera_lock = threading.Lock()
         self._camera: tuple[np.ndarray, np.ndarray] | None = None  # the latest view, for the headlight
-        self.value_layer = None
-        self.success_layer = None
-        self.value_map: ValueMap | None = None
         self.last_evaluation: tuple[dict, dict] | None = None
         self.rng = np.random.default_rng()
         tabs = client.gui.add_tab_group()
@@ -107,6 +102,7 @@ class Session:
             self.help_md = client.gui.add_markdown(help_text)
         self.markers = GoalMarkers(client.scene)
         self.region = GoalRegion(client.scene)
+        self.layers = BeliefLayers(client.scene)
         client.camera.position = views.DEFAULT["position"]
         client.camera.look_at = views.DEFAULT["look_at"]
         client.camera.up_direction = (0.0, 0.0, 1.0)
@@ -564,68 +560,38 @@ class Session:
         self.client.send_file_download(f"{stem}.viser", rec.viser_bytes)
         self.show_message(f"Exported **{stem}.html** (plays in any browser, no server) and {stem}.viser")
 
+    def _layer_height(self) -> float:
+        assert self.sim is not None
+        return float(self.sim.low[2]) + (self.click_height if self.sim.env_name == "pickandplace" else 0.0)
+
     def _success_map(self) -> None:
         """Ground truth for the value map: where the agent really gets, from this start."""
         if self.policy is None or self.sim is None:
             raise ValueError("pick an agent first")
-        if self.success_layer is not None:
-            self.success_layer.remove()
-            self.success_layer = None
-        n = SUCCESS_MAP_CELLS
-        z = float(self.sim.low[2]) + (self.click_height if self.sim.env_name == "pickandplace" else 0.0)
         self.success_bar.visible, self.success_bar.value = True, 0.0
-        reached, steps = success_map(
-            self.policy, self.sim, n, z, progress=lambda f: setattr(self.success_bar, "value", 100.0 * f)
-        )
-        points = goal_grid(self.sim.coarse, self.sim.low, self.sim.high, self.sim.goal, n, z)[:, :3]
-        colors = np.where(reached.reshape(-1, 1), [[40, 200, 90]], [[230, 40, 40]]).astype(np.uint8)
-        self.success_layer = self.client.scene.add_point_cloud(
-            "/success_map", points.astype(np.float32), colors, point_size=0.02, point_shape="circle"
+        self.value_md.content = self.layers.show_successes(
+            self.policy,
+            self.sim,
+            self._layer_height(),
+            self.start_seed,
+            progress=lambda f: setattr(self.success_bar, "value", 100.0 * f),
         )
         self._set_poses(self.sim.start_poses())  # the rollouts moved the bodies' data, not the view
-        self.value_md.content = (
-            f"Success map (start seed {self.start_seed}): **{int(reached.sum())}/{n * n}** goals reached "
-            f"(green), {n * n - int(reached.sum())} missed (red); median {int(np.median(steps))} steps "
-            "until the goal first held."
-        )
 
     def _show_value_map(self, c: cmd.ShowValueMap) -> None:
         self.value_shown = c.show
         self._refresh_value_map()
 
     def _refresh_value_map(self) -> None:
-        """Recompute the heat-map for the current start, agent and height (one batched pass)."""
-        if self.success_layer is not None:  # it was for another start or agent
-            self.success_layer.remove()
-            self.success_layer = None
-        if self.value_layer is not None:
-            self.value_layer.remove()
-            self.value_layer, self.value_map = None, None
+        """The start, agent or height changed: both maps were for the old one."""
+        self.layers.clear()
         if not self.value_shown or self.sim is None:
             return
         if self.policy is None or self.policy.critic is None:
             self.value_md.content = "No value map: no agent, or its checkpoint holds no critic."
             return
-        z = float(self.sim.low[2]) + (self.click_height if self.sim.env_name == "pickandplace" else 0.0)
-        vm = value_map(self.policy, self.sim, n=VALUE_MAP_CELLS, z=z)
-        low, high = self.sim.low, self.sim.high
-        self.value_layer = self.client.scene.add_image(
-            "/value_map",
-            vm.image(),
-            render_width=float(high[0] - low[0]),
-            render_height=float(high[1] - low[1]),
-            format="png",
-            position=(float(low[0] + high[0]) / 2, float(low[1] + high[1]) / 2, z + 0.003),
-            cast_shadow=False,
-            receive_shadow=False,
-        )
-        self.value_map = vm
-        lo, hi = float(vm.values.min()), float(vm.values.max())
-        s_lo, s_hi = self.policy.steps_to_go(np.array([lo, hi]))
-        self.value_md.content = (
-            f"Value of the start (seed {self.start_seed}) for each of {VALUE_MAP_CELLS}² goals: "
-            f"**yellow** {hi:.1f} (about {s_hi:.0f} steps to success) to **dark purple** {lo:.1f} "
-            f"(about {s_lo:.0f} steps; -50 means never). Rewards are -1 a step until the goal holds."
+        self.value_md.content = self.layers.show_values(
+            self.policy, self.sim, self._layer_height(), self.start_seed
         )
 
     def _set_agent_b(self, name: str) -> None:

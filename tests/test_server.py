@@ -385,15 +385,15 @@ def test_value_map_layer_follows_the_start_and_agent(lab):
     try:
         s.enqueue(cmd.ShowValueMap(True))
         s.wait_idle()
-        assert s.value_layer is not None and s.value_map.values.shape == (24, 24)
-        first = s.value_map.values.copy()
+        assert s.layers.value_layer is not None and s.layers.value_map.values.shape == (24, 24)
+        first = s.layers.value_map.values.copy()
         assert "steps to success" in s.value_md.content
         s.enqueue(cmd.Reset(9))  # a new start state: recomputed
         s.wait_idle()
-        assert s.value_layer is not None and not np.array_equal(s.value_map.values, first)
+        assert s.layers.value_layer is not None and not np.array_equal(s.layers.value_map.values, first)
         s.enqueue(cmd.ShowValueMap(False))
         s.wait_idle()
-        assert s.value_layer is None
+        assert s.layers.value_layer is None
     finally:
         s.close()
 
@@ -463,10 +463,10 @@ def test_success_map_marks_reached_and_missed_goals(lab):
     try:
         s.enqueue(cmd.SuccessMap())
         s.wait_idle(timeout=120)
-        assert s.success_layer is not None and s.success_layer.points.shape == (25, 3)
+        assert s.layers.success_layer is not None and s.layers.success_layer.points.shape == (25, 3)
         assert s.success_bar.value == 100.0 and "/25** goals reached" in s.value_md.content
         s.enqueue(cmd.Reset(5))  # another start: the map was for the old one
         s.wait_idle()
-        assert s.success_layer is None
+        assert s.layers.success_layer is None
     finally:
         s.close()
