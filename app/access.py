@@ -16,7 +16,8 @@ Mechanism: viser serves its page and its websocket from one `websockets` server 
 offers no hook of its own; websockets' `process_request` runs for every request
 before the handshake. `guarded_viser` wraps the one that viser passes, for the
 server being built only (viser enters `serve` before `ViserServer()` returns), so
-viser itself stays unpatched. The token is compared in constant time.
+viser itself stays unpatched. The token is compared in constant time. viser's own banner,
+which names the URL without the token, is kept off stdout while the server starts.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import hmac
 import http
+import io
 import re
 import secrets
 import threading
@@ -143,6 +145,9 @@ def guarded_viser(policy: AccessPolicy) -> Iterator[None]:
     with _PATCH_LOCK:
         ws_server.serve = serve
         try:
-            yield
+            # viser prints its URL without the token: a user who opened that one would only
+            # be refused. The lab prints the URL to open itself.
+            with contextlib.redirect_stdout(io.StringIO()):
+                yield
         finally:
             ws_server.serve = original
