@@ -8,12 +8,14 @@ both on the same episodes (episode k is `reset(seed=seed + k)` for each).
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 
 import numpy as np
 
 from agent.evaluate import evaluate_policy
 from agent.policy import Policy
+from app.markdown import escape
 from app.scene_cache import EnvScene
 from app.simulator import Rollout
 from scenes.markers import GoalMarkers
@@ -67,3 +69,62 @@ def evaluate_pair(
     ra = evaluate_policy(a, episodes, seed, progress=lambda done: progress(0.5 * done / episodes))
     rb = evaluate_policy(b, episodes, seed, progress=lambda done: progress(0.5 + 0.5 * done / episodes))
     return ra, rb
+
+
+class _TabClosed(Exception):
+    """Stops an evaluation thread when its tab goes away."""
+
+
+class PairEvaluation:
+    """At most one running paired evaluation per tab, in a thread of its own.
+
+    The thread uses its own envs and only reads the two policies; its progress goes to
+    the bar, its result back to the tab's worker through `done` (a command), so the tab
+    keeps answering while it runs.
+    """
+
+    def __init__(self, bar, closed: threading.Event):
+        self.bar = bar
+        self.closed = closed
+        self.thread: threading.Thread | None = None
+
+    def start(
+        self,
+        a: Policy,
+        b: Policy,
+        episodes: int,
+        seed: int,
+        done: Callable[[dict, dict], None],
+        failed: Callable[[str], None],
+    ) -> None:
+        if self.thread is not None and self.thread.is_alive():
+            raise ValueError("an evaluation is already running")
+        self.bar.visible, self.bar.value = True, 0.0
+
+        def progress(fraction: float) -> None:
+            if self.closed.is_set():
+                raise _TabClosed
+            self.bar.value = 100.0 * fraction
+
+        def run() -> None:
+            try:
+                ra, rb = evaluate_pair(a, b, episodes, seed, progress)
+            except _TabClosed:
+                return
+            except Exception as e:  # shown, never raised into a dead thread
+                failed(f"{type(e).__name__}: {e}")
+                return
+            done(ra, rb)
+
+        self.thread = threading.Thread(target=run, name="evaluate-pair", daemon=True)
+        self.thread.start()
+
+
+def evaluation_table(name_a: str, name_b: str, ra: dict, rb: dict, seed: int) -> str:
+    n = ra["episodes"]
+    return (
+        f"| agent | coarse success | final distance |\n|---|---|---|\n"
+        f"| A: {escape(name_a)} | {ra['success_rate']:.2f} | {ra['final_distance']:.3f} |\n"
+        f"| B: {escape(name_b)} | {rb['success_rate']:.2f} | {rb['final_distance']:.3f} |\n\n"
+        f"{n} episodes, start seeds {seed}..{seed + n - 1}, the same for both."
+    )

@@ -26,7 +26,7 @@ from app import commands as cmd
 from app import views
 from app.agent_card import agent_card
 from app.belief_layers import BeliefLayers
-from app.compare import CompareView, evaluate_pair, verdicts
+from app.compare import CompareView, PairEvaluation, evaluation_table, verdicts
 from app.jobs import Agents, JobManager
 from app.jobs_panel import CURVE_SCALES, JobsPanel
 from app.markdown import escape
@@ -74,7 +74,6 @@ class Session:
         self.policy_b: Policy | None = None
         self.name_b: str | None = None
         self.rollout_b: Rollout | None = None
-        self.evaluation: threading.Thread | None = None
         self.value_shown = False
         self.watching: str | None = None  # a running job's run name
         self.watched_stamp: int | None = None  # its checkpoint's meta.json mtime, last loaded
@@ -88,6 +87,7 @@ class Session:
             self._build_gui()
         with tabs.add_tab("Compare"):
             self._build_compare_gui()
+        self.evaluation = PairEvaluation(self.eval_bar, self.closed)
         with tabs.add_tab("Train"):
             self.jobs_panel = JobsPanel(
                 client,
@@ -622,56 +622,32 @@ class Session:
         self._show_goal()
 
     def _evaluate(self, episodes: int) -> None:
-        """Score A and B on the same episodes in a thread of its own: the tab stays live."""
+        """Score A and B on the same episodes without blocking the tab."""
         if self.policy is None or self.policy_b is None:
             raise ValueError("pick agent B (and agent A in Inspect) to evaluate both")
-        if self.evaluation is not None and self.evaluation.is_alive():
-            raise ValueError("an evaluation is already running")
-        a, b, name_a, name_b = self.policy, self.policy_b, self.agent_name, self.name_b
+        name_a, name_b = str(self.agent_name), str(self.name_b)
         seed = int(self.rng.integers(0, 1_000_000))
-        self.eval_bar.visible, self.eval_bar.value = True, 0.0
+        self.evaluation.start(
+            self.policy,
+            self.policy_b,
+            episodes,
+            seed,
+            done=lambda ra, rb: self.enqueue(cmd.EvaluationDone(name_a, name_b, ra, rb, seed)),
+            failed=lambda why: setattr(self.eval_md, "content", f"**Error:** {escape(why)}"),
+        )
         self.eval_md.content = (
             f"Evaluating A and B on {episodes} episodes (seeds {seed}..{seed + episodes - 1})..."
         )
 
-        def progress(fraction: float) -> None:
-            if self.closed.is_set():
-                raise _TabClosed
-            self.eval_bar.value = 100.0 * fraction
-
-        def run() -> None:
-            """Its own envs and read-only policies; the result goes back to the worker as a command."""
-            try:
-                ra, rb = evaluate_pair(a, b, episodes, seed, progress)
-            except _TabClosed:
-                return
-            except Exception as e:  # shown, never raised into a dead thread
-                self.eval_md.content = f"**Error:** {type(e).__name__}: {escape(str(e))}"
-                return
-            self.enqueue(cmd.EvaluationDone(str(name_a), str(name_b), ra, rb, seed))
-
-        self.evaluation = threading.Thread(target=run, name=f"evaluate-{self.client.client_id}", daemon=True)
-        self.evaluation.start()
-
     def _evaluation_done(self, c: cmd.EvaluationDone) -> None:
-        ra, rb, n, seed = c.result_a, c.result_b, c.result_a["episodes"], c.seed
-        self.eval_md.content = (
-            f"| agent | coarse success | final distance |\n|---|---|---|\n"
-            f"| A: {escape(c.name_a)} | {ra['success_rate']:.2f} | {ra['final_distance']:.3f} |\n"
-            f"| B: {escape(c.name_b)} | {rb['success_rate']:.2f} | {rb['final_distance']:.3f} |\n\n"
-            f"{n} episodes, start seeds {seed}..{seed + n - 1}, the same for both."
-        )
-        self.last_evaluation = (ra, rb)
+        self.eval_md.content = evaluation_table(c.name_a, c.name_b, c.result_a, c.result_b, c.seed)
+        self.last_evaluation = (c.result_a, c.result_b)
 
     def close(self) -> None:
         self.closed.set()
         self.jobs_panel.close()
         if self.worker.is_alive():
             self.worker.join(timeout=30)  # it closes the simulator as it exits
-
-
-class _TabClosed(Exception):
-    """Stops a tab's evaluation thread when the tab goes away."""
 
 
 def _env_name(value: Any) -> str:
