@@ -29,15 +29,27 @@ from bench.results import publish  # noqa: E402
 BUSY = "while True: pass"
 
 
-def train_for(seconds: float, threads: int, busy: bool) -> dict[str, float]:
+#: (label, torch threads, overlap, extra environment): the arrangements compared.
+ARRANGEMENTS = (
+    ("1 thread", 1, False, {}),
+    ("2 threads", 2, False, {}),
+    ("2 threads, OMP_WAIT_POLICY=PASSIVE", 2, False, {"OMP_WAIT_POLICY": "PASSIVE"}),
+    ("1 thread + collector thread (--overlap true)", 1, True, {}),
+)
+
+
+def train_for(seconds: float, threads: int, overlap: bool, env: dict, busy: bool) -> dict[str, float]:
     """Start a cpu-preset run, let it train `seconds` past its warm-up, read its counters."""
     with tempfile.TemporaryDirectory() as d:
         run = Path(d) / "run"
         cmd = [sys.executable, "-m", "app.cli", "train", "--env", "push", "--goal", "objgrip",
                "--preset", "cpu", "--episodes", "100000", "--eval-every", "100000",
-               "--threads", str(threads), "--no-progress", "--out", str(run)]  # fmt: skip
+               "--threads", str(threads), "--overlap", str(overlap).lower(),
+               "--no-progress", "--out", str(run)]  # fmt: skip
         competitor = subprocess.Popen([sys.executable, "-c", BUSY]) if busy else None
-        child = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        child = subprocess.Popen(
+            cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, **env}
+        )
         try:
             start = _wait_progress(run / "progress.json", lambda p: p.get("updates", 0) > 0, 300)
             time.sleep(seconds)
@@ -77,22 +89,23 @@ def main() -> None:
     p.add_argument("--no-write", action="store_true")
     args = p.parse_args()
     rows = {}
-    for threads in (1, 2):
+    for label, threads, overlap, env in ARRANGEMENTS:
         for busy in (False, True):
-            rows[(threads, busy)] = train_for(args.seconds, threads, busy)
-            print(threads, busy, rows[(threads, busy)], flush=True)
+            rows[(label, busy)] = train_for(args.seconds, threads, overlap, env, busy)
+            print(label, busy, rows[(label, busy)], flush=True)
     lines = [
         f"`python bench/contention.py --seconds {args.seconds:g}` on {os.cpu_count()} cores "
         "(the cpu preset on FetchPush, OBJGRIP-fa, progress.json counters after warm-up):",
         "",
-        "| torch threads | competitor | gradient steps/s | transitions/s | vs. alone |",
-        "|---|---|---|---|---|",
+        "| arrangement | competitor | gradient steps/s | transitions/s | vs. alone | vs. best alone |",
+        "|---|---|---|---|---|---|",
     ]
-    for (threads, busy), r in rows.items():
-        ratio = r["updates_per_s"] / rows[(threads, False)]["updates_per_s"]
+    best = max(r["updates_per_s"] for (_, busy), r in rows.items() if not busy)
+    for (label, busy), r in rows.items():
+        ratio = r["updates_per_s"] / rows[(label, False)]["updates_per_s"]
         lines.append(
-            f"| {threads} | {'one busy core' if busy else 'none'} | {r['updates_per_s']:.1f} | "
-            f"{r['transitions_per_s']:.0f} | {ratio:.2f} |"
+            f"| {label} | {'one busy core' if busy else 'none'} | {r['updates_per_s']:.1f} | "
+            f"{r['transitions_per_s']:.0f} | {ratio:.2f} | {r['updates_per_s'] / best:.2f} |"
         )
     publish("contention", "Threads under contention (cpu preset)", lines, write=not args.no_write)
 
