@@ -23,6 +23,7 @@ with contextlib.redirect_stderr(io.StringIO()):
 
 from agent.goals import ENVS, GoalSpace, goal_space
 from agent.push_and_reach import ENV_ID as PUSH_AND_REACH_ID
+from agent.push_and_reach import GRIP_TARGET_LIFT, GRIP_TARGET_RANGE, PushAndReachEnv
 
 gym.register_envs(gymnasium_robotics)
 
@@ -175,9 +176,7 @@ def goal_bounds(env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
     high = np.array([center[0] + r, center[1] + r, u.height_offset])
     if u.target_in_the_air:
         high[2] += 0.45
-    if u.goal.shape[0] == 6:  # PushAndReach: box part as Push, then the gripper target
-        from agent.push_and_reach import GRIP_TARGET_LIFT, GRIP_TARGET_RANGE
-
+    if isinstance(u, PushAndReachEnv):  # box part as Push, then the gripper target
         g = np.asarray(u.initial_gripper_xpos[:3]) + [0.0, 0.0, GRIP_TARGET_LIFT]
         low = np.concatenate([low, g - GRIP_TARGET_RANGE])
         high = np.concatenate([high, g + GRIP_TARGET_RANGE])

@@ -20,7 +20,7 @@ import viser
 import viser.uplot as uplot
 
 from agent.checkpoint import META, CheckpointError, resolve_checkpoint
-from agent.goals import ENVS, OBJECT_PART, coarse_space_name, goal_space
+from agent.goals import ENVS, OBJECT_PART, coarse_space_name
 from agent.policy import Policy, load_policy
 from app import commands as cmd
 from app import views
@@ -314,9 +314,7 @@ class Session:
         if self.sim is not None:
             self.sim.close()
         scene = self.scenes.get(c.env)
-        self.playback.clear()
-        self.rollout = None
-        self._set_agent_b("(none)")
+        self._set_agent_b("(none)")  # B was of the old env; the rollout goes with the reset below
         if self.mj_scene is not None:
             self.mj_scene.remove()
         self.mj_scene = MujocoScene(self.client.scene, scene.bodies, scene.look)
@@ -410,7 +408,7 @@ class Session:
         if abs(c.direction[2]) < 1e-9 or (z0 - c.origin[2]) / c.direction[2] <= 0:
             raise GoalError("click the table, not the sky")
         p = c.origin + (z0 - c.origin[2]) / c.direction[2] * c.direction
-        p[2] = z0 + (self.click_height if self.sim.env_name == "pickandplace" else 0.0)
+        p[2] = self._layer_height()
         self._set_goal(p)
 
     def _set_height(self, c: cmd.SetHeight) -> None:
@@ -440,11 +438,7 @@ class Session:
         assert self.sim is not None
         goal = self.sim.goal
         self.goal_vec.value = tuple(float(v) for v in goal[:3])
-        space = (
-            self.policy.space
-            if self.policy
-            else goal_space(self.sim.env_name, coarse_space_name(self.sim.env_name))
-        )
+        space = self.policy.space if self.policy else self.sim.coarse
         fine = space.protoge(goal)
         self.markers.show_goal(space, self.sim.coarse, goal, fine)
         if self.compare is not None and self.policy_b is not None:
