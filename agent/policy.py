@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from agent import acting
+from agent import acting, runstate
 from agent import checkpoint as ckpt
 from agent.goals import GoalSpace, goal_space
 from agent.networks import Actor, Critic
@@ -85,8 +85,7 @@ class Policy:
 
 def load_policy(path: str | Path) -> Policy:
     """Load a policy from a run directory or a checkpoint directory (safetensors + JSON)."""
-    directory = ckpt.resolve_checkpoint(Path(path))
-    tensors, meta = ckpt.read_tensor_dir(directory)
+    tensors, meta, directory = runstate.read_policy(Path(path))
     where = str(directory / ckpt.META)
     try:
         space = goal_space(_field(meta, "env", str, where), _field(meta, "goal_space", str, where))

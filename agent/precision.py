@@ -16,15 +16,22 @@ from torch import nn
 
 
 class WorkingParams:
-    """The tensors `net` computes with during learning, in `net.parameters()` order."""
+    """The tensors `net` computes with during learning, in `net.parameters()` order.
+
+    Cast: nn.Linear's parameters, and those of any module that sets `cast_to_compute`
+    (agent.stacked's layers, whose LayerNorm affine must stay in the compute dtype).
+    """
 
     def __init__(self, net: nn.Module, dtype: torch.dtype):
         self.masters = list(net.parameters())
-        linear = {id(p) for m in net.modules() if isinstance(m, nn.Linear) for p in m.parameters()}
+        cast = {
+            id(p)
+            for m in net.modules()
+            if isinstance(m, nn.Linear) or getattr(m, "cast_to_compute", False)
+            for p in m.parameters(recurse=False)
+        }
         self.params = [
-            p.detach().to(dtype).requires_grad_(p.requires_grad)
-            if id(p) in linear and p.dtype != dtype
-            else p
+            p.detach().to(dtype).requires_grad_(p.requires_grad) if id(p) in cast and p.dtype != dtype else p
             for p in self.masters
         ]
         self._copies = [(w, m) for w, m in zip(self.params, self.masters, strict=True) if w is not m]

@@ -1,8 +1,6 @@
 """The training loop: N lockstep envs, HER relabelling, DDPG, evaluation, checkpoints.
 
-A run directory holds `config.json`, `metrics.jsonl` (one line per evaluation),
-`progress.json` (status and counters, for whatever shows the run), `checkpoint/` (what a policy needs) and
-`resume/` (buffer, optimizers, targets and RNG states, for `--resume`). Checkpoints
+What the run directory holds and how it is written is agent.runstate's; checkpoints
 and resume state are written together at episode-batch boundaries, so a resumed run
 continues bit-identically from the last one.
 """
@@ -10,10 +8,8 @@ continues bit-identically from the last one.
 from __future__ import annotations
 
 import copy
-import json
 import math
 import os
-import platform
 import threading
 import time
 from collections.abc import Callable
@@ -25,7 +21,7 @@ import numpy as np
 import torch
 
 from agent import checkpoint as ckpt
-from agent import rundir
+from agent import rundir, runstate
 from agent.config import TrainConfig
 from agent.ddpg import DDPG, build_nets
 from agent.envs import EPISODE_STEPS, ProtogeWrapper, make_env
@@ -45,21 +41,6 @@ class Cancelled(Exception):
 
 class TrainingError(RuntimeError):
     """Training cannot go on (e.g. NaN losses); the last good checkpoint is kept."""
-
-
-def versions() -> dict[str, str]:
-    import gymnasium
-    import gymnasium_robotics
-    import mujoco
-
-    return {
-        "python": platform.python_version(),
-        "torch": torch.__version__,
-        "numpy": np.__version__,
-        "mujoco": mujoco.__version__,
-        "gymnasium": gymnasium.__version__,
-        "gymnasium_robotics": gymnasium_robotics.__version__,
-    }
 
 
 @dataclass
@@ -121,7 +102,7 @@ class Trainer:
         self.batch_sources = goal_sources(cfg.batch_size, cfg.mix)
         self.reached = np.zeros((3, 2), dtype=np.int64)  # since the last evaluation
         if init is not None:
-            load_weights_into(self.agent, Path(init), self.space)
+            self.agent.load_policy_state(*runstate.read_transfer_source(Path(init), self.space))
         self.behaviour = copy.deepcopy(self.agent.actor).requires_grad_(False)  # acts while the actor learns
 
     # -- the loop -----------------------------------------------------------
@@ -241,8 +222,8 @@ class Trainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         ckpt.remove_stale_temps(self.run_dir)
         if self.episodes == 0:  # a fresh start: drop lines a killed earlier attempt left
-            truncate_metrics(self.run_dir / rundir.METRICS, 0)
-        ckpt.atomic_write_json(self.run_dir / rundir.CONFIG, cfg.to_json())
+            runstate.truncate_metrics(self.run_dir, 0)
+        runstate.write_config(self.run_dir, cfg)
         last: dict[str, Any] = {}
         acc: list[dict[str, torch.Tensor]] = []
         updates_at_eval, steps_at_eval, wall_at_eval = self.agent.updates, self.env_steps, self.wall
@@ -309,10 +290,7 @@ class Trainer:
         }
         self.reached[:] = 0
         self.wall += eval_s
-        with open(self.run_dir / rundir.METRICS, "a") as f:
-            f.write(json.dumps(line) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
+        runstate.append_metrics(self.run_dir, line)
         self.save()
         return line
 
@@ -331,44 +309,15 @@ class Trainer:
             self.run_dir / rundir.PROGRESS, rundir.progress_record(status, os.getpid(), **fields)
         )
 
-    # -- state --------------------------------------------------------------
-    def checkpoint_meta(self) -> dict[str, Any]:
+    # -- state (agent.runstate puts these into the run directory) ----------------
+    def state(self) -> dict[str, Any]:
+        """The trainer's own counters and RNG states (JSON), for `resume/`."""
         return {
-            "env": self.cfg.env,
-            "goal_space": self.space.name,
-            "relabel": self.cfg.relabel,
-            "preset": self.cfg.preset,
-            "hidden": self.cfg.hidden,
-            "layers": self.cfg.layers,
-            "obs_dim": self.space.obs_dim,
-            "goal_dim": self.space.dim,
-            "act_dim": 4,
-            "clip_obs": self.cfg.clip_obs,
-            "amp": self.cfg.amp,
-            "episodes": self.episodes,
-            "env_steps": self.env_steps,
-            "updates": self.agent.updates,
-            "config": self.cfg.to_json(),
-            "versions": versions(),
-        }
-
-    def save(self) -> None:
-        """Write `resume/` (everything, self-contained) then `checkpoint/` (the policy).
-
-        Each directory is replaced atomically. A crash between the two leaves a
-        checkpoint one evaluation older than the resume state, which is harmless
-        because resuming reads only `resume/`.
-        """
-        a = self.agent
-        policy = a.policy_state()
-        state = a.state()
-        state.update({f"replay.{k}": v for k, v in self.buffer.state().items()})
-        counters = {
             "episodes": self.episodes,
             "env_steps": self.env_steps,
             "wall": self.wall,
             "update_credit": self.update_credit,
-            "updates": a.updates,
+            "updates": self.agent.updates,
             "evals": self.evals,
             "first_reset": self.first_reset,
             "train_successes": self.train_successes[-1000:],
@@ -376,15 +325,8 @@ class Trainer:
             "collect_rng": self.collect_rng.bit_generator.state,
             "env_rngs": [e.env.unwrapped.np_random.bit_generator.state for e in self.envs],
         }
-        ckpt.write_tensor_dir(self.run_dir / rundir.RESUME, state, {"counters": counters})
-        ckpt.write_tensor_dir(self.run_dir / rundir.CHECKPOINT, policy, self.checkpoint_meta())
 
-    def load_resume(self) -> None:
-        source = self.run_dir / rundir.RESUME
-        state, meta = ckpt.read_tensor_dir(ckpt.resolve_checkpoint(source))
-        self.agent.load_state(state, str(source), updates=meta["counters"]["updates"])
-        self.buffer.load_state({k[len("replay.") :]: v for k, v in state.items() if k.startswith("replay.")})
-        c = meta["counters"]
+    def load_state(self, c: dict[str, Any]) -> None:
         self.episodes, self.env_steps, self.wall = c["episodes"], c["env_steps"], c["wall"]
         self.update_credit, self.evals = c["update_credit"], c["evals"]
         self.first_reset, self.train_successes = c["first_reset"], list(c["train_successes"])
@@ -393,42 +335,21 @@ class Trainer:
             self.collect_rng.bit_generator.state = c["collect_rng"]
         for e, s in zip(self.envs, c["env_rngs"], strict=True):
             e.env.unwrapped.np_random.bit_generator.state = s
-        truncate_metrics(self.run_dir / rundir.METRICS, self.episodes)
 
-
-def truncate_metrics(path: Path, episodes: int) -> None:
-    """Drop metric lines written after the state a run resumes from."""
-    if not path.exists():
-        return
-    keep = []
-    for ln in path.read_text().splitlines():
-        try:
-            if json.loads(ln)["episodes"] <= episodes:
-                keep.append(ln)
-        except (json.JSONDecodeError, KeyError, TypeError):
-            pass  # a line torn by a crash or a full disk
-
-    ckpt.atomic_write_bytes(path, ("\n".join(keep) + "\n" if keep else "").encode())
-
-
-def load_weights_into(agent: DDPG, path: Path, space: GoalSpace) -> None:
-    """Start from a trained agent (transfer). Goal dims must match the new space."""
-    directory = ckpt.resolve_checkpoint(path)
-    tensors, meta = ckpt.read_tensor_dir(directory)
-    if meta.get("goal_dim") != space.dim or meta.get("obs_dim") != space.obs_dim:
-        raise ckpt.CheckpointError(
-            f"{directory}: trained on {meta.get('env')}/{meta.get('goal_space')} "
-            f"(goal_dim {meta.get('goal_dim')}), which cannot start {space.env}/{space.name} "
-            f"(goal_dim {space.dim})"
+    def save(self) -> None:
+        counters = self.state()
+        runstate.save(
+            self.run_dir,
+            policy=self.agent.policy_state(),
+            learner=self.agent.state(),
+            replay=self.buffer.state(),
+            counters=counters,
+            meta=runstate.policy_meta(self.cfg, self.space, self.envs[0].env.action_space.shape[0], counters),
         )
-    agent.load_policy_state(tensors, str(directory))
 
-
-def resume_config(run_dir: Path) -> TrainConfig:
-    file = Path(run_dir) / rundir.CONFIG
-    if not file.is_file():
-        raise ckpt.CheckpointError(f"{file}: missing; is {run_dir} a run directory?")
-    try:
-        return TrainConfig.from_json(json.loads(file.read_text()))
-    except (json.JSONDecodeError, TypeError) as e:
-        raise ckpt.CheckpointError(f"{file}: not a valid config ({e})") from None
+    def load_resume(self) -> None:
+        learner, replay, counters, source = runstate.read_resume(self.run_dir)
+        self.agent.load_state(learner, source, updates=counters["updates"])
+        self.buffer.load_state(replay)
+        self.load_state(counters)
+        runstate.truncate_metrics(self.run_dir, self.episodes)

@@ -66,14 +66,15 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 def _train(args: argparse.Namespace) -> int:
     from agent.rundir import run_name
-    from agent.train import Cancelled, Trainer, resume_config
+    from agent.runstate import read_config
+    from agent.train import Cancelled, Trainer
 
     if args.resume is not None and args.init is not None:
         raise ValueError("--resume continues a run as it was; --init applies only to a new run")
 
     overrides = {f.name: getattr(args, f.name) for f in OVERRIDABLE if getattr(args, f.name) is not None}
     if args.resume is not None:
-        cfg = resume_config(args.resume)
+        cfg = read_config(args.resume)
         changes = dict(overrides)
         if args.episodes is not None:
             changes["episodes"] = args.episodes

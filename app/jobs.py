@@ -24,8 +24,9 @@ from pathlib import Path
 from threading import Lock
 
 from agent import rundir
-from agent.checkpoint import CheckpointError, atomic_write_json, read_meta, resolve_checkpoint
+from agent.checkpoint import CheckpointError, atomic_write_json
 from agent.config import preset
+from agent.runstate import read_policy_meta
 from app.paths import REPO
 from app.train_process import train_command
 
@@ -110,7 +111,7 @@ class Agents:
                 continue
             for d in sorted(root.iterdir()):
                 try:
-                    meta = read_meta(resolve_checkpoint(safe_child(root, d.name)))
+                    meta, _ = read_policy_meta(safe_child(root, d.name))
                 except (CheckpointError, ValueError, OSError):
                     continue
                 out[prefix + d.name] = meta
@@ -158,7 +159,7 @@ class JobManager:
         kind = "train"
         if spec.init:
             init = self.agents.path(spec.init)
-            resolve_checkpoint(init)  # refuse a broken source now, not in the child
+            read_policy_meta(init)  # refuse a broken source now, not in the child
             extra += ["--init", str(init)]
             kind = "transfer"
         cmd = train_command(spec.env, spec.goal, spec.relabel, spec.seed, spec.preset, spec.episodes, extra)

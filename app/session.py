@@ -19,9 +19,10 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
-from agent.checkpoint import META, CheckpointError, resolve_checkpoint
+from agent.checkpoint import CheckpointError
 from agent.goals import ENVS, OBJECT_PART, coarse_space_name
 from agent.policy import Policy, load_policy
+from agent.runstate import policy_stamp
 from app import commands as cmd
 from app import views
 from app.agent_card import agent_card
@@ -513,8 +514,7 @@ class Session:
             self.watching, self.watched_stamp = run, None
         name = f"runs/{run}"
         try:
-            meta_file = resolve_checkpoint(self.agents.path(name)) / META
-            stamp = meta_file.stat().st_mtime_ns
+            stamp = policy_stamp(self.agents.path(name))
         except (CheckpointError, OSError, ValueError):
             self.show_message(
                 f"Watching **{escape(run)}**: no checkpoint yet (one comes with each evaluation)"

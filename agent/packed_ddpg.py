@@ -1,0 +1,213 @@
+"""DDPG for K runs at once: the update of agent.ddpg over stacked networks (agent.stacked).
+
+Each member keeps its own normalizers, replay buffer and RNG (agent.pack); only the
+networks, their targets and the optimizers are shared tensors. Every member must have
+the same network shape and learning hyper-parameters (`pack_key`): the fused Adam
+takes one learning rate per tensor, and the batched matmuls one shape.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from agent.config import TrainConfig
+from agent.ddpg import DDPG, build_nets, load_optimizer_arrays, optimizer_arrays
+from agent.normalizer import Normalizer
+from agent.precision import WorkingParams
+from agent.relabel import Batch
+from agent.stacked import StackedActor, StackedCritic
+
+#: Config fields every member of a pack must share (the rest: seed, goal, relabel, env,
+#: eval and episode counts may differ, as long as obs and goal dims agree).
+SHARED_FIELDS = (
+    "n_envs",
+    "hidden",
+    "layers",
+    "batch_size",
+    "transitions_per_update",
+    "target_every",
+    "polyak",
+    "lr_actor",
+    "lr_critic",
+    "action_l2",
+    "gamma",
+    "clip_obs",
+    "amp",
+    "device",
+    "warmup_transitions",
+    "threads",
+)
+
+
+def pack_key(cfg: TrainConfig, obs_dim: int, goal_dim: int) -> tuple:
+    """Runs with equal keys can share a pack."""
+    return (obs_dim, goal_dim, *(getattr(cfg, f) for f in SHARED_FIELDS))
+
+
+class PackedDDPG:
+    """K DDPG learners as one; `members[k]` starts as the run's own single-run networks."""
+
+    def __init__(self, members: Sequence[DDPG]):
+        if not members:
+            raise ValueError("a pack needs at least one member")
+        cfg = members[0].cfg
+        for m in members[1:]:
+            for f in SHARED_FIELDS:
+                if getattr(m.cfg, f) != getattr(cfg, f):
+                    raise ValueError(f"pack members differ in {f}: {getattr(m.cfg, f)} vs {getattr(cfg, f)}")
+        self.cfg, self.k = cfg, len(members)
+        self.members = list(members)
+        self.device = members[0].device
+        in_dim = members[0].actor.net[0].in_features
+        act_dim = members[0].actor.net[-1].out_features
+        self.actor = StackedActor(self.k, in_dim, act_dim, cfg.hidden, cfg.layers).to(self.device)
+        self.critic = StackedCritic(self.k, in_dim, act_dim, cfg.hidden, cfg.layers).to(self.device)
+        self.actor_target = StackedActor(self.k, in_dim, act_dim, cfg.hidden, cfg.layers).to(self.device)
+        self.critic_target = StackedCritic(self.k, in_dim, act_dim, cfg.hidden, cfg.layers).to(self.device)
+        for stacked in (self.actor_target, self.critic_target):
+            stacked.requires_grad_(False)
+        self.pull_members()
+        fused = self.device.type in ("cpu", "cuda")
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor, fused=fused)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic, fused=fused)
+        self.q_min = -1.0 / (1.0 - cfg.gamma)
+        self.compute_dtype = torch.bfloat16 if cfg.amp == "bf16" else torch.float32
+        self.working = {name: WorkingParams(net, self.compute_dtype) for name, net in self.modules().items()}
+        self.updates = members[0].updates
+        self._norm_key: tuple | None = None
+
+    # -- members <-> stacked ------------------------------------------------------
+    def modules(self) -> dict[str, nn.Module]:
+        return {
+            "actor": self.actor,
+            "critic": self.critic,
+            "actor_target": self.actor_target,
+            "critic_target": self.critic_target,
+        }
+
+    def pull_members(self) -> None:
+        """Stacked networks <- each member's own (at the start, and after a member loads state)."""
+        for k, m in enumerate(self.members):
+            for name, stacked in self.modules().items():
+                stacked.mlp.load_member(k, getattr(m, name).net)
+
+    def push_members(self) -> None:
+        """Each member's own networks <- its slice (before a member evaluates or saves)."""
+        for k, m in enumerate(self.members):
+            for name, stacked in self.modules().items():
+                stacked.mlp.store_member(k, getattr(m, name).net)
+            m.updates = self.updates
+
+    def member_optimizer_arrays(self, k: int) -> dict[str, np.ndarray]:
+        """Member k's Adam state in a single run's layout (`agent.ddpg.optimizer_arrays`)."""
+        out = {}
+        for prefix, opt in (("actor_opt", self.actor_opt), ("critic_opt", self.critic_opt)):
+            for name, arr in optimizer_arrays(prefix, opt).items():
+                out[name] = arr if name.endswith(".step") else arr[k]
+        return out
+
+    def load_member_optimizer_arrays(self, k: int, state: dict[str, np.ndarray]) -> None:
+        """Slice k of the stacked Adam state <- a single run's resume arrays.
+
+        The step count is one number per tensor, so members resume from equal update
+        counts (a pack starts and stops together).
+        """
+        for prefix, opt in (("actor_opt", self.actor_opt), ("critic_opt", self.critic_opt)):
+            params = list(opt.param_groups[0]["params"])
+            if not opt.state:
+                # Materialize the stacked state from this member, then overwrite slice by slice.
+                load_optimizer_arrays(
+                    prefix,
+                    opt,
+                    {
+                        key: (v if key.endswith(".step") else np.broadcast_to(v, (self.k, *v.shape)).copy())
+                        for key, v in state.items()
+                        if key.startswith(prefix + ".")
+                    },
+                )
+            for i, p in enumerate(params):
+                st = opt.state[p]
+                for key in ("exp_avg", "exp_avg_sq"):
+                    st[key][k].copy_(torch.from_numpy(np.array(state[f"{prefix}.{i}.{key}"])))
+                st["step"].copy_(torch.from_numpy(np.array(state[f"{prefix}.{i}.step"])))
+
+    # -- inputs ---------------------------------------------------------------------
+    def _norm_tensors(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(K, 1, in) mean and 1/std over [obs, goal], rebuilt when a member's statistics move."""
+        key = tuple(m.obs_norm.count + m.goal_norm.count for m in self.members)
+        if self._norm_key != key:
+            pairs = [m.input_norm.tensors() for m in self.members]
+            self._mean = torch.stack([p[0] for p in pairs]).unsqueeze(1)
+            self._inv = torch.stack([p[1] for p in pairs]).unsqueeze(1)
+            self._norm_key = key
+        return self._mean, self._inv
+
+    def inputs(self, obs: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        mean, inv = self._norm_tensors()
+        clip = self.cfg.clip_obs
+        return ((torch.cat([obs, goal], dim=-1) - mean) * inv).clamp_(-clip, clip)
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """Deterministic actions (K, N, act_dim) of each member's learning actor."""
+        o = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).to(self.device)
+        g = torch.from_numpy(np.ascontiguousarray(goal, dtype=np.float32)).to(self.device)
+        x = self.inputs(o, g).to(self.compute_dtype)
+        return self.actor.apply_params(self.working["actor"].get(), x).float().cpu().numpy()
+
+    # -- learning -----------------------------------------------------------------
+    def to_tensors(self, batches: Sequence[Batch]) -> tuple[torch.Tensor, ...]:
+        flat = np.stack(
+            [np.concatenate([b.obs, b.goal, b.act, b.reward[:, None], b.next_obs], axis=1) for b in batches]
+        ).astype(np.float32, copy=False)
+        t = torch.from_numpy(flat).to(self.device, non_blocking=True)
+        b0 = batches[0]
+        o, g, a = b0.obs.shape[1], b0.goal.shape[1], b0.act.shape[1]
+        return torch.split(t, [o, g, a, 1, o], dim=2)
+
+    def update(self, batches: Sequence[Batch]) -> dict[str, torch.Tensor]:
+        """One gradient step of every member on its own batch; metrics are (K,) tensors."""
+        obs, goal, act, reward, next_obs = self.to_tensors(batches)
+        reward = reward.squeeze(2)
+        dt, w, cfg = self.compute_dtype, self.working, self.cfg
+        x = self.inputs(obs, goal).to(dt)
+        x_next = self.inputs(next_obs, goal).to(dt)
+
+        with torch.no_grad():
+            a_next = self.actor_target.apply_params(w["actor_target"].get(), x_next)
+            next_q = self.critic_target.apply_params(w["critic_target"].get(), x_next, a_next).float()
+            target = (reward + cfg.gamma * next_q).clamp(self.q_min, 0.0)
+
+        q = self.critic.apply_params(w["critic"].get(), x, act.to(dt)).float()
+        critic_loss = (q - target).pow(2).mean(dim=1)  # (K,)
+        w["critic"].step(critic_loss.sum(), self.critic_opt)
+
+        pi = self.actor.apply_params(w["actor"].get(), x)
+        q_pi = self.critic.apply_params(w["critic"].get(), x, pi).float()
+        actor_loss = -q_pi.mean(dim=1) + cfg.action_l2 * pi.float().pow(2).mean(dim=(1, 2))
+        w["actor"].step(actor_loss.sum(), self.actor_opt)
+
+        self.updates += 1
+        if self.updates % cfg.target_every == 0:
+            self.polyak_update()
+        return {
+            "critic_loss": critic_loss.detach(),
+            "actor_loss": actor_loss.detach(),
+            "q": q.detach().mean(dim=1),
+        }
+
+    @torch.no_grad()
+    def polyak_update(self) -> None:
+        for online, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
+            torch._foreach_lerp_(list(target.parameters()), list(online.parameters()), self.cfg.polyak)
+
+
+def fresh_member(cfg: TrainConfig, obs_dim: int, goal_dim: int, act_dim: int) -> DDPG:
+    """A member's own single-run learner, its initial weights seeded as a single run's are."""
+    torch.manual_seed(cfg.seed)
+    actor, critic = build_nets(cfg, obs_dim, goal_dim, act_dim)
+    return DDPG(actor, critic, Normalizer(obs_dim, cfg.clip_obs), Normalizer(goal_dim, cfg.clip_obs), cfg)

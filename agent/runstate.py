@@ -1,0 +1,168 @@
+"""What a run directory saves and how it is read back: the one owner of that layout.
+
+    RUN/config.json      the TrainConfig (JSON)
+    RUN/metrics.jsonl    one line per evaluation
+    RUN/progress.json    status and counters (agent.rundir)
+    RUN/checkpoint/      a policy: DDPG.policy_state() + `policy_meta` (agent.checkpoint format)
+    RUN/resume/          everything to go on bit for bit: DDPG.state(), the replay buffer's
+                         state under `replay.`, and the trainer's counters and RNG states
+
+Each component says what it saves (`state()` / `load_state()` on DDPG, Normalizer,
+EpisodeBuffer, Trainer); this module only puts those dicts into files and back, so a
+new saved field is an edit to one component. The trainer, `--init` transfer,
+`load_policy` and the lab all read through here.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agent import checkpoint as ckpt
+from agent import rundir
+from agent.config import TrainConfig
+from agent.goals import GoalSpace
+
+REPLAY = "replay."
+
+
+def versions() -> dict[str, str]:
+    """The library versions a checkpoint was written with (a user comparing runs asks first)."""
+    import gymnasium
+    import gymnasium_robotics
+    import mujoco
+    import torch
+
+    return {
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "mujoco": mujoco.__version__,
+        "gymnasium": gymnasium.__version__,
+        "gymnasium_robotics": gymnasium_robotics.__version__,
+    }
+
+
+def policy_meta(cfg: TrainConfig, space: GoalSpace, act_dim: int, counters: dict[str, Any]) -> dict[str, Any]:
+    """checkpoint/meta.json: what `load_policy` needs to rebuild the nets, and where the run was."""
+    return {
+        "env": cfg.env,
+        "goal_space": space.name,
+        "relabel": cfg.relabel,
+        "preset": cfg.preset,
+        "hidden": cfg.hidden,
+        "layers": cfg.layers,
+        "obs_dim": space.obs_dim,
+        "goal_dim": space.dim,
+        "act_dim": act_dim,
+        "clip_obs": cfg.clip_obs,
+        "amp": cfg.amp,
+        "episodes": counters["episodes"],
+        "env_steps": counters["env_steps"],
+        "updates": counters["updates"],
+        "config": cfg.to_json(),
+        "versions": versions(),
+    }
+
+
+def save(
+    run_dir: Path,
+    policy: dict[str, np.ndarray],
+    learner: dict[str, np.ndarray],
+    replay: dict[str, np.ndarray],
+    counters: dict[str, Any],
+    meta: dict[str, Any],
+) -> None:
+    """Write `resume/` (self-contained) then `checkpoint/`, each replaced atomically.
+
+    A crash between the two leaves a checkpoint one evaluation older than the resume
+    state, which is harmless: resuming reads only `resume/`.
+    """
+    state = {**learner, **{REPLAY + k: v for k, v in replay.items()}}
+    ckpt.write_tensor_dir(Path(run_dir) / rundir.RESUME, state, {"counters": counters})
+    ckpt.write_tensor_dir(Path(run_dir) / rundir.CHECKPOINT, policy, meta)
+
+
+def read_resume(run_dir: Path) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, Any], str]:
+    """(learner state, replay state, counters, source name) of a run's `resume/`."""
+    source = Path(run_dir) / rundir.RESUME
+    state, meta = ckpt.read_tensor_dir(ckpt.resolve_checkpoint(source))
+    counters = meta.get("counters")
+    if not isinstance(counters, dict):
+        raise ckpt.CheckpointError(f"{source}/{ckpt.META}: no 'counters' object")
+    learner = {k: v for k, v in state.items() if not k.startswith(REPLAY)}
+    replay = {k[len(REPLAY) :]: v for k, v in state.items() if k.startswith(REPLAY)}
+    return learner, replay, counters, str(source)
+
+
+def read_policy(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any], Path]:
+    """(tensors, meta, directory) of a checkpoint, from a run dir, a checkpoint dir or a file in one."""
+    directory = ckpt.resolve_checkpoint(Path(path))
+    tensors, meta = ckpt.read_tensor_dir(directory)
+    return tensors, meta, directory
+
+
+def read_policy_meta(path: Path) -> tuple[dict[str, Any], Path]:
+    """(meta, directory) of a checkpoint without reading its weights: for listings and checks."""
+    directory = ckpt.resolve_checkpoint(Path(path))
+    return ckpt.read_meta(directory), directory
+
+
+def policy_stamp(path: Path) -> int:
+    """Changes whenever a new checkpoint is written (its meta file's mtime, ns): what a watcher polls."""
+    return (ckpt.resolve_checkpoint(Path(path)) / ckpt.META).stat().st_mtime_ns
+
+
+def read_transfer_source(path: Path, space: GoalSpace) -> tuple[dict[str, np.ndarray], str]:
+    """A trained policy to start `space`'s run from (`--init`); its dims must fit the new space."""
+    tensors, meta, directory = read_policy(path)
+    if meta.get("goal_dim") != space.dim or meta.get("obs_dim") != space.obs_dim:
+        raise ckpt.CheckpointError(
+            f"{directory}: trained on {meta.get('env')}/{meta.get('goal_space')} "
+            f"(goal_dim {meta.get('goal_dim')}), which cannot start {space.env}/{space.name} "
+            f"(goal_dim {space.dim})"
+        )
+    return tensors, str(directory)
+
+
+def read_config(run_dir: Path) -> TrainConfig:
+    """The config of a run to resume."""
+    file = Path(run_dir) / rundir.CONFIG
+    if not file.is_file():
+        raise ckpt.CheckpointError(f"{file}: missing; is {run_dir} a run directory?")
+    try:
+        return TrainConfig.from_json(json.loads(file.read_text()))
+    except (json.JSONDecodeError, TypeError) as e:
+        raise ckpt.CheckpointError(f"{file}: not a valid config ({e})") from None
+
+
+def write_config(run_dir: Path, cfg: TrainConfig) -> None:
+    ckpt.atomic_write_json(Path(run_dir) / rundir.CONFIG, cfg.to_json())
+
+
+def append_metrics(run_dir: Path, line: dict[str, Any]) -> None:
+    """One evaluation line, flushed to disk before the checkpoint that follows it."""
+    with open(Path(run_dir) / rundir.METRICS, "a") as f:
+        f.write(json.dumps(line) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def truncate_metrics(run_dir: Path, episodes: int) -> None:
+    """Drop metric lines written after the state a run (re)starts from."""
+    path = Path(run_dir) / rundir.METRICS
+    if not path.exists():
+        return
+    keep = []
+    for ln in path.read_text().splitlines():
+        try:
+            if json.loads(ln)["episodes"] <= episodes:
+                keep.append(ln)
+        except (json.JSONDecodeError, KeyError, TypeError):
+            pass  # a line torn by a crash or a full disk
+    ckpt.atomic_write_bytes(path, ("\n".join(keep) + "\n" if keep else "").encode())
