@@ -11,7 +11,9 @@ Each value may be a list (the grid's axes) or a single value. Groups run in orde
 so a later group may `init` from a run of an earlier one (transfer). Every run is the
 ordinary `protoge train` in a child process with its own run directory; a run that
 is already done is skipped and a stopped one continues with `--resume`, so running a
-sweep again finishes it. Both backends launch the same command: results are the same.
+sweep again finishes it; raising a spec's `episodes` and running it again grows its
+finished runs from where they stopped (runs that outlast a sitting). Both backends
+launch the same command: results are the same.
 """
 
 from __future__ import annotations
@@ -71,7 +73,7 @@ class RunSpec:
     def command(self) -> list[str]:
         d = self.run_dir
         if (d / "resume").exists() or (d / "resume.old").exists():
-            return resume_command(d)
+            return resume_command(d, self.episodes)  # a spec's larger budget grows a run
         extra = ["--out", str(d)]
         for k, v in self.overrides.items():
             extra += ["--" + k.replace("_", "-"), str(v)]
@@ -80,10 +82,13 @@ class RunSpec:
         return train_command(self.env, self.goal, self.relabel, self.seed, self.preset, self.episodes, extra)
 
     def done(self) -> bool:
+        """Finished at this spec's budget: a run done at fewer episodes goes on by `--resume`."""
         try:
-            return json.loads((self.run_dir / "progress.json").read_text()).get("status") == "done"
+            progress = json.loads((self.run_dir / "progress.json").read_text())
         except (OSError, ValueError):
             return False
+        episodes = progress.get("episodes")
+        return progress.get("status") == "done" and isinstance(episodes, int) and episodes >= self.episodes
 
 
 #: Each axis value's type, and what an error says it must be.

@@ -7,14 +7,17 @@
     .venv/bin/python bench/end_to_end.py --summarize-only             # table + plot from runs/e2e
 
 Each seed trains alone (run it on an otherwise idle machine) into
-`runs/e2e/<preset>-s<seed>` and stops at the first evaluation (24 episodes) at or
-above the target, or at the first evaluation past `--minutes` of its own wall time.
-Minutes are the run's own `wall_s` at that evaluation: collection, learning and
-evaluation, not process start-up. A Stable-Baselines3 baseline from
-`bench/sb3_baseline.py` (its own venv) is added to the table and plot when its
-`runs/e2e/sb3-s*/metrics.jsonl` exist. `--set` tries another configuration (its runs
-are named after the overrides); `--no-write` prints the table of every run under
-`runs/e2e` instead of rewriting docs/RESULTS.md's block and plot.
+`runs/e2e/<preset>-s<seed>`. A 24-episode evaluation at or above the target passes an
+agent of 0.8 about one time in nine, so each such hit is confirmed by a 100-episode
+evaluation on seeds of its own (`confirm.jsonl`); the run stops at the first confirmed
+hit, or at the first evaluation past `--minutes` of its own wall time. Minutes are the
+run's own `wall_s` at that evaluation: collection, learning and the 24-episode
+evaluations, not process start-up or the confirmations (measurement, not training).
+A Stable-Baselines3 baseline from `bench/sb3_baseline.py` (its own venv) is added to
+the table and plot when its `runs/e2e/sb3-s*/metrics.jsonl` exist. `--set` tries
+another configuration (its runs are named after the overrides); `--no-write` prints
+the table of every run under `runs/e2e` instead of rewriting docs/RESULTS.md's block
+and plot.
 """
 
 from __future__ import annotations
@@ -39,8 +42,13 @@ RUNS = ROOT / "runs" / "e2e"
 PNG = ROOT / "docs" / "end-to-end-push.png"
 
 
+CONFIRM = "confirm.jsonl"
+CONFIRM_EPISODES = 100
+CONFIRM_SEED_BASE = 7_000_001  # apart from the training evaluations' seeds (agent.train)
+
+
 class Reached(Exception):
-    """The target success was reached: stop the run (its checkpoint is already saved)."""
+    """The target success was reached and confirmed: stop (the checkpoint is already saved)."""
 
 
 def train(preset_name: str, seed: int, episodes: int, target: float, minutes: float, overrides: dict) -> None:
@@ -53,8 +61,20 @@ def train(preset_name: str, seed: int, episodes: int, target: float, minutes: fl
         print(f"{run}: exists, skipped (delete it to rerun)")
         return
 
-    def stop(_t: Trainer, last: dict) -> None:
-        if last.get("test_success", 0.0) >= target or last.get("wall_s", 0.0) >= minutes * 60:
+    confirmed = 0
+
+    def stop(t: Trainer, last: dict) -> None:
+        nonlocal confirmed
+        if last and last.get("test_success", 0.0) >= target and last["episodes"] > confirmed:
+            confirmed = last["episodes"]
+            ev = t.evaluate(CONFIRM_EPISODES, CONFIRM_SEED_BASE + CONFIRM_EPISODES * t.evals)
+            line = {"episodes": last["episodes"], "wall_s": last["wall_s"], "success": ev["success_rate"]}
+            with open(run / CONFIRM, "a") as f:
+                f.write(json.dumps(line) + "\n")
+            print(f"{run.name}: {last['episodes']} episodes, confirmed {ev['success_rate']:.2f}", flush=True)
+            if ev["success_rate"] >= target:
+                raise Reached
+        if last.get("wall_s", 0.0) >= minutes * 60:
             raise Reached
 
     try:
@@ -71,8 +91,18 @@ def curves() -> dict[str, list[dict]]:
     return out
 
 
-def first_reach(lines: list[dict], target: float) -> dict | None:
-    return next((m for m in lines if m["test_success"] >= target), None)
+def confirmations(name: str) -> list[dict] | None:
+    """The run's 100-episode confirmations, or None for a run made before they existed."""
+    f = RUNS / name / CONFIRM
+    return [json.loads(x) for x in f.read_text().splitlines() if x.strip()] if f.exists() else None
+
+
+def first_reach(lines: list[dict], target: float, confirmed: list[dict] | None) -> dict | None:
+    """The first evaluation at the target whose 100-episode confirmation held too."""
+    if confirmed is None:
+        return None
+    ok = {c["episodes"] for c in confirmed if c["success"] >= target}
+    return next((m for m in lines if m["episodes"] in ok), None)
 
 
 def summarize(target: float, write: bool = True) -> None:
@@ -95,14 +125,22 @@ def summarize(target: float, write: bool = True) -> None:
         ax_ep.plot(
             [m["episodes"] for m in lines], [m["test_success"] for m in lines], marker=".", label=label
         )
-        hit = first_reach(lines, target)
+        confirmed = confirmations(name)
+        hit = first_reach(lines, target, confirmed)
         last = lines[-1]
-        rows.append(
-            f"| {name} | {hit['wall_s'] / 60:.1f} | {hit['episodes']} | {hit['env_steps']} |"
-            if hit
-            else f"| {name} | not reached in {last['wall_s'] / 60:.1f} (best "
-            f"{max(m['test_success'] for m in lines):.2f}) | - ({last['episodes']} run) | - |"
-        )
+        tried = ", ".join(f"{c['success']:.2f}@{c['episodes']}" for c in confirmed or [])
+        if hit:
+            minutes = hit["wall_s"] / 60
+            rows.append(f"| {name} | {minutes:.1f} | {hit['episodes']} | {hit['env_steps']} | {tried} |")
+        elif confirmed is None:
+            old = next((m for m in lines if m["test_success"] >= target), None)
+            seen = f"{old['wall_s'] / 60:.1f} min (24 episodes only)" if old else "not reached"
+            rows.append(f"| {name} | unconfirmed: {seen} | - | - | none (older run) |")
+        else:
+            rows.append(
+                f"| {name} | not confirmed in {last['wall_s'] / 60:.1f} (best 24-episode "
+                f"{max(m['test_success'] for m in lines):.2f}) | - ({last['episodes']} run) | - | {tried} |"
+            )
     for a in (ax, ax_ep):
         a.axhline(target, color="grey", lw=0.8, ls="--")
     ax.set_xlabel("wall-clock minutes (this machine)")
@@ -111,7 +149,12 @@ def summarize(target: float, write: bool = True) -> None:
     ax_ep.legend(fontsize=8)
     fig.suptitle("FetchPush: success against wall-clock time and episodes")
     fig.tight_layout()
-    table = [f"| run | minutes to {target} | episodes | env steps |", "|---|---|---|---|", *rows]
+    table = [
+        f"| run | minutes to {target} (confirmed on {CONFIRM_EPISODES} episodes) | episodes | env steps "
+        f"| confirmations (success@episodes) |",
+        "|---|---|---|---|---|",
+        *rows,
+    ]
     if not write:
         plt.close(fig)
         print("\n".join(table))

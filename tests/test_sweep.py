@@ -21,7 +21,7 @@ TINY = {
 }
 
 
-def write_spec(tmp_path, out, seeds=(0, 1)):
+def write_spec(tmp_path, out, seeds=(0, 1), episodes=4):
     spec = {
         "out": str(out),
         "groups": [
@@ -31,7 +31,7 @@ def write_spec(tmp_path, out, seeds=(0, 1)):
                 "relabel": "futureactual",
                 "seed": list(seeds),
                 "preset": "cpu",
-                "episodes": 4,
+                "episodes": episodes,
                 "overrides": TINY,
             }
         ],
@@ -73,6 +73,25 @@ def test_spec_expands_to_the_grid(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps(bad))
     with pytest.raises(ValueError, match="nope"):
         load_spec(tmp_path / "bad.json")
+
+
+def test_a_larger_budget_grows_finished_runs_where_they_stopped(tmp_path):
+    """Raise a spec's episodes and run it again: done runs resume, as if trained straight through."""
+    grown, straight = tmp_path / "grown", tmp_path / "straight"
+    run_sweep(load_spec(write_spec(tmp_path, grown, seeds=(0,), episodes=4)), "local", workers=1)
+    first = (grown / "reach-grip-futureactual-s0" / "metrics.jsonl").read_text().splitlines()
+    results = run_sweep(load_spec(write_spec(tmp_path, grown, seeds=(0,), episodes=8)), "local", workers=1)
+    assert [r["status"] for r in results] == ["done"]
+    run_sweep(load_spec(write_spec(tmp_path, straight, seeds=(0,), episodes=8)), "local", workers=1)
+
+    def rows(out):
+        text = (out / "reach-grip-futureactual-s0" / "metrics.jsonl").read_text()
+        return [{k: v for k, v in json.loads(x).items() if not k.endswith("_s")} for x in text.splitlines()]
+
+    got = rows(grown)
+    assert [r["episodes"] for r in got] == [2, 4, 6, 8]
+    assert (grown / "reach-grip-futureactual-s0" / "metrics.jsonl").read_text().splitlines()[:2] == first
+    assert got == rows(straight)
 
 
 def _final_metrics(out):
