@@ -82,42 +82,10 @@ class DDPG:
         return torch.split(t, [o, g, a, 1, o], dim=1)
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
-        obs, goal, act, reward, next_obs = self.to_tensors(batch)
-        reward = reward.squeeze(1)
-        dt, w, cfg = self.compute_dtype, self.working, self.cfg
-        x = self.inputs(obs, goal).to(dt)
-        x_next = self.inputs(next_obs, goal).to(dt)
+        return learn(self, *self.to_tensors(batch))
 
-        with torch.no_grad():
-            a_next = self.actor_target.apply_params(w["actor_target"].get(), x_next)
-            next_q = self.critic_target.apply_params(w["critic_target"].get(), x_next, a_next).float()
-            target = (reward + cfg.gamma * next_q).clamp(self.q_min, 0.0)
-
-        q = self.critic.apply_params(w["critic"].get(), x, act.to(dt)).float()
-        critic_loss = (q - target).pow(2).mean()
-        w["critic"].step(critic_loss, self.critic_opt)
-
-        # The actor's loss flows through the freshly stepped critic; its gradient is
-        # taken with respect to the actor's parameters only.
-        pi = self.actor.apply_params(w["actor"].get(), x)
-        q_pi = self.critic.apply_params(w["critic"].get(), x, pi).float()
-        actor_loss = -q_pi.mean() + cfg.action_l2 * pi.float().pow(2).mean()
-        w["actor"].step(actor_loss, self.actor_opt)
-
-        self.updates += 1
-        if self.updates % cfg.target_every == 0:
-            self.polyak_update()
-        return {
-            "critic_loss": critic_loss.detach(),
-            "actor_loss": actor_loss.detach(),
-            "q": q.detach().mean(),
-        }
-
-    @torch.no_grad()
     def polyak_update(self) -> None:
-        for online, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
-            t = list(target.parameters())
-            torch._foreach_lerp_(t, list(online.parameters()), self.cfg.polyak)
+        polyak_update(self)
 
     # -- state --------------------------------------------------------------
     def modules(self) -> dict[str, nn.Module]:
@@ -131,7 +99,7 @@ class DDPG:
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"actor_opt": self.actor_opt, "critic_opt": self.critic_opt}
 
-    # -- state (saved by agent.train into checkpoint/ and resume/) ----------------
+    # -- state (agent.runstate puts it into checkpoint/ and resume/) -------------
     POLICY_PARTS = ("actor", "critic")
     NORMALIZERS = ("obs_norm", "goal_norm")
 
@@ -171,6 +139,51 @@ class DDPG:
         for name, opt in self.optimizers().items():
             load_optimizer_arrays(name, opt, state)
         self.updates = updates
+
+
+def learn(learner, obs, goal, act, reward, next_obs) -> dict[str, torch.Tensor]:
+    """One DDPG step: target, critic loss, actor loss, polyak every `target_every` steps.
+
+    `learner` is a DDPG with (B, dim) tensors or an agent.packed_ddpg.PackedDDPG with
+    (K, B, dim): every mean runs over the batch axis, and a pack's K losses are summed
+    before the gradient, which gives each member exactly its own.
+    """
+    reward = reward.squeeze(-1)
+    dt, w, cfg = learner.compute_dtype, learner.working, learner.cfg
+    x = learner.inputs(obs, goal).to(dt)
+    x_next = learner.inputs(next_obs, goal).to(dt)
+
+    with torch.no_grad():
+        a_next = learner.actor_target.apply_params(w["actor_target"].get(), x_next)
+        next_q = learner.critic_target.apply_params(w["critic_target"].get(), x_next, a_next).float()
+        target = (reward + cfg.gamma * next_q).clamp(learner.q_min, 0.0)
+
+    q = learner.critic.apply_params(w["critic"].get(), x, act.to(dt)).float()
+    critic_loss = (q - target).pow(2).mean(dim=-1)
+    w["critic"].step(critic_loss.sum(), learner.critic_opt)
+
+    # The actor's loss flows through the freshly stepped critic; its gradient is
+    # taken with respect to the actor's parameters only.
+    pi = learner.actor.apply_params(w["actor"].get(), x)
+    q_pi = learner.critic.apply_params(w["critic"].get(), x, pi).float()
+    actor_loss = -q_pi.mean(dim=-1) + cfg.action_l2 * pi.float().pow(2).mean(dim=(-2, -1))
+    w["actor"].step(actor_loss.sum(), learner.actor_opt)
+
+    learner.updates += 1
+    if learner.updates % cfg.target_every == 0:
+        learner.polyak_update()
+    return {
+        "critic_loss": critic_loss.detach(),
+        "actor_loss": actor_loss.detach(),
+        "q": q.detach().mean(dim=-1),
+    }
+
+
+@torch.no_grad()
+def polyak_update(learner) -> None:
+    """target <- (1 - polyak) target + polyak online, one foreach lerp per net (elementwise)."""
+    for online, target in ((learner.actor, learner.actor_target), (learner.critic, learner.critic_target)):
+        torch._foreach_lerp_(list(target.parameters()), list(online.parameters()), learner.cfg.polyak)
 
 
 def optimizer_arrays(prefix: str, opt: torch.optim.Optimizer) -> dict[str, np.ndarray]:

@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 from agent.config import TrainConfig
-from agent.ddpg import DDPG, build_nets, load_optimizer_arrays, optimizer_arrays
+from agent.ddpg import DDPG, build_nets, learn, load_optimizer_arrays, optimizer_arrays, polyak_update
 from agent.normalizer import Normalizer
 from agent.precision import WorkingParams
 from agent.relabel import Batch
@@ -171,39 +171,10 @@ class PackedDDPG:
 
     def update(self, batches: Sequence[Batch]) -> dict[str, torch.Tensor]:
         """One gradient step of every member on its own batch; metrics are (K,) tensors."""
-        obs, goal, act, reward, next_obs = self.to_tensors(batches)
-        reward = reward.squeeze(2)
-        dt, w, cfg = self.compute_dtype, self.working, self.cfg
-        x = self.inputs(obs, goal).to(dt)
-        x_next = self.inputs(next_obs, goal).to(dt)
+        return learn(self, *self.to_tensors(batches))
 
-        with torch.no_grad():
-            a_next = self.actor_target.apply_params(w["actor_target"].get(), x_next)
-            next_q = self.critic_target.apply_params(w["critic_target"].get(), x_next, a_next).float()
-            target = (reward + cfg.gamma * next_q).clamp(self.q_min, 0.0)
-
-        q = self.critic.apply_params(w["critic"].get(), x, act.to(dt)).float()
-        critic_loss = (q - target).pow(2).mean(dim=1)  # (K,)
-        w["critic"].step(critic_loss.sum(), self.critic_opt)
-
-        pi = self.actor.apply_params(w["actor"].get(), x)
-        q_pi = self.critic.apply_params(w["critic"].get(), x, pi).float()
-        actor_loss = -q_pi.mean(dim=1) + cfg.action_l2 * pi.float().pow(2).mean(dim=(1, 2))
-        w["actor"].step(actor_loss.sum(), self.actor_opt)
-
-        self.updates += 1
-        if self.updates % cfg.target_every == 0:
-            self.polyak_update()
-        return {
-            "critic_loss": critic_loss.detach(),
-            "actor_loss": actor_loss.detach(),
-            "q": q.detach().mean(dim=1),
-        }
-
-    @torch.no_grad()
     def polyak_update(self) -> None:
-        for online, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
-            torch._foreach_lerp_(list(target.parameters()), list(online.parameters()), self.cfg.polyak)
+        polyak_update(self)
 
 
 def fresh_member(cfg: TrainConfig, obs_dim: int, goal_dim: int, act_dim: int) -> DDPG:

@@ -25,10 +25,9 @@ from threading import Lock
 
 from agent import rundir
 from agent.checkpoint import CheckpointError, atomic_write_json
-from agent.config import preset
 from agent.runstate import read_policy_meta
 from app.paths import REPO
-from app.train_process import train_command
+from app.train_process import train_command, train_config
 
 MAX_EPISODES = 100_000
 DEFAULT_AGENT = "push-objgrip-futureactual"
@@ -55,15 +54,7 @@ class JobSpec:
             raise ValueError(f"episodes must be an integer in [1, {MAX_EPISODES}]")
         if not isinstance(self.seed, int) or not 0 <= self.seed < 2**31:
             raise ValueError("seed must be an integer in [0, 2^31)")
-        # The preset builds the run's TrainConfig, whose checks name every bad field.
-        preset(
-            self.preset,
-            self.env,
-            goal=self.goal,
-            relabel=self.relabel,
-            seed=self.seed,
-            episodes=self.episodes,
-        )
+        train_config(self)
 
 
 @dataclass

@@ -30,9 +30,9 @@ from pathlib import Path
 from typing import Any
 
 from agent import rundir
-from agent.config import TrainConfig, preset
+from agent.config import TrainConfig
 from app.paths import REPO
-from app.train_process import resume_command, train_command
+from app.train_process import resume_command, train_command, train_config
 
 AXES = ("env", "goal", "relabel", "seed", "preset", "episodes", "init")
 
@@ -60,15 +60,7 @@ class RunSpec:
 
     def config(self) -> TrainConfig:
         """Validates names and overrides before anything runs."""
-        return preset(
-            self.preset,
-            self.env,
-            goal=self.goal,
-            relabel=self.relabel,
-            seed=self.seed,
-            episodes=self.episodes,
-            **self.overrides,
-        )
+        return train_config(self, self.overrides)
 
     def command(self) -> list[str]:
         d = self.run_dir

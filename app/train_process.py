@@ -8,6 +8,33 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any, Protocol
+
+from agent.config import TrainConfig, preset
+
+
+class RunRequest(Protocol):
+    """What a lab job and a sweep run both name: one `protoge train` child."""
+
+    env: str
+    goal: str
+    relabel: str
+    seed: int
+    preset: str
+    episodes: int
+
+
+def train_config(run: RunRequest, overrides: dict[str, Any] | None = None) -> TrainConfig:
+    """The TrainConfig the child will train with; its checks name every bad field."""
+    return preset(
+        run.preset,
+        run.env,
+        goal=run.goal,
+        relabel=run.relabel,
+        seed=run.seed,
+        episodes=run.episodes,
+        **(overrides or {}),
+    )
 
 
 def train_command(
