@@ -133,6 +133,19 @@ class GoalSpace:
                 out.append(Part(name, dims))
         return tuple(sorted(out, key=lambda p: p.dims[0]))
 
+    @property
+    def lead(self) -> Part:
+        """The part a goal is placed by: a click, the drawn goal range, the path shown.
+
+        The first part: the object's target, or the gripper's where there is no object
+        (Reach).
+        """
+        return self.parts[0]
+
+    def lead_point(self, goal: np.ndarray) -> np.ndarray:
+        """The lead part of goal(s) (..., dim): (..., 3)."""
+        return np.asarray(goal)[..., list(self.lead.dims)]
+
     def part(self, goal: np.ndarray, name: str) -> np.ndarray | None:
         """The `name` part of goal(s) (..., dim), or None when this space has no such part."""
         for p in self.parts:

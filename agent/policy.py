@@ -87,8 +87,9 @@ def load_policy(path: str | Path) -> Policy:
     """Load a policy from a run directory or a checkpoint directory (safetensors + JSON)."""
     tensors, meta, directory = runstate.read_policy(Path(path))
     where = str(directory / ckpt.META)
+    env, space_name = _field(meta, "env", str, where), _field(meta, "goal_space", str, where)
     try:
-        space = goal_space(_field(meta, "env", str, where), _field(meta, "goal_space", str, where))
+        space = goal_space(env, space_name)
     except ValueError as e:
         raise ckpt.CheckpointError(f"{where}: {e}") from None
     hidden = _number(meta, "hidden", int, 1, 8192, where)

@@ -37,7 +37,7 @@ class BeliefLayers:
     def show_values(self, policy: Policy, sim: Simulator, z: float, seed: int) -> str:
         """Draw the critic's values of every goal in range at height z; returns the legend."""
         vm = value_map(policy, sim, n=VALUE_MAP_CELLS, z=z)
-        low, high = sim.low, sim.high
+        low, high = sim.region_low, sim.region_high
         self.value_layer = self.scene.add_image(
             "/value_map",
             vm.image(),
@@ -65,7 +65,7 @@ class BeliefLayers:
             self.success_layer.remove()
         n = SUCCESS_MAP_CELLS
         reached, steps = success_map(policy, sim, n, z, progress=progress)
-        points = goal_grid(sim.coarse, sim.low, sim.high, sim.goal, n, z)[:, :3]
+        points = sim.coarse.lead_point(goal_grid(sim.coarse, sim.region_low, sim.region_high, sim.goal, n, z))
         colors = np.where(reached.reshape(-1, 1), [REACHED], [MISSED]).astype(np.uint8)
         self.success_layer = self.scene.add_point_cloud(
             "/success_map", points.astype(np.float32), colors, point_size=0.02, point_shape="circle"

@@ -20,7 +20,7 @@ import viser
 import viser.uplot as uplot
 
 from agent.checkpoint import CheckpointError
-from agent.goals import ENVS, OBJECT_PART, coarse_space_name
+from agent.goals import ENVS, coarse_space_name
 from agent.policy import Policy, load_policy
 from agent.runstate import policy_stamp
 from app import commands as cmd
@@ -323,7 +323,7 @@ class Session:
             np.asarray(self.client.camera.position), np.asarray(self.client.camera.look_at)
         )
         self.sim = Simulator(c.env, scene.body_ids)
-        self.region.show(self.sim.low, self.sim.high, self.sim.start_region)
+        self.region.show(self.sim.region_low, self.sim.region_high, self.sim.start_region)
         self.region.show_height(self.click_height)
         self.env_dd.value = c.env  # the server's own assignment: not a user event
         self.height.visible = c.env == "pickandplace"
@@ -398,14 +398,14 @@ class Session:
         coarse = self.sim.coarse
         if g.shape == (3,) and coarse.dim > 3:  # a point for the object part; keep the rest (PushAndReach)
             full = self.sim.goal.copy()
-            full[list(next(p for p in coarse.parts if p.name == OBJECT_PART).dims)] = g
+            full[list(coarse.lead.dims)] = g
             g = full
         self.sim.set_goal(g)
         self._goal_changed()
 
     def _click_goal(self, c: cmd.ClickGoal) -> None:
         assert self.sim is not None
-        z0 = float(self.sim.low[2])
+        z0 = float(self.sim.region_low[2])
         if abs(c.direction[2]) < 1e-9 or (z0 - c.origin[2]) / c.direction[2] <= 0:
             raise GoalError("click the table, not the sky")
         p = c.origin + (z0 - c.origin[2]) / c.direction[2] * c.direction
@@ -438,7 +438,7 @@ class Session:
     def _show_goal(self) -> None:
         assert self.sim is not None
         goal = self.sim.goal
-        self.goal_vec.value = tuple(float(v) for v in goal[:3])
+        self.goal_vec.value = tuple(float(v) for v in self.sim.coarse.lead_point(goal))
         space = self.policy.space if self.policy else self.sim.coarse
         fine = space.protoge(goal)
         self.markers.show_goal(space, self.sim.coarse, goal, fine)
@@ -556,7 +556,9 @@ class Session:
 
     def _layer_height(self) -> float:
         assert self.sim is not None
-        return float(self.sim.low[2]) + (self.click_height if self.sim.env_name == "pickandplace" else 0.0)
+        return float(self.sim.region_low[2]) + (
+            self.click_height if self.sim.env_name == "pickandplace" else 0.0
+        )
 
     def _success_map(self) -> None:
         """Ground truth for the value map: where the agent really gets, from this start."""

@@ -42,6 +42,11 @@ class Simulator:
         self.coarse = goal_space(env, coarse_space_name(env))
         self.body_ids = np.arange(self.u.model.nbody) if body_ids is None else body_ids
         self.low, self.high = goal_bounds(self.env)
+        # The lead part's range (the object's target; Reach: the gripper's): a box in the world.
+        self.region_low, self.region_high = (
+            self.coarse.lead_point(self.low),
+            self.coarse.lead_point(self.high),
+        )
         self.start_region = object_start_bounds(self.env)
         self.seed = 0
         self.goal = np.zeros(self.coarse.dim)
@@ -104,7 +109,9 @@ class Simulator:
             achieved.append(obs["achieved_goal"].copy())
             success.append(bool(info["is_success"]))
         ach = np.array(achieved)
-        return Rollout(np.array(poses), ach[:, :3], ach, np.array(success), self.goal.copy(), self.seed)
+        return Rollout(
+            np.array(poses), self.coarse.lead_point(ach), ach, np.array(success), self.goal.copy(), self.seed
+        )
 
     def close(self) -> None:
         self.env.close()

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from matplotlib import colormaps
 
-from agent.goals import OBJECT_PART, GoalSpace
+from agent.goals import GoalSpace
 from agent.policy import Policy
 from app.simulator import Simulator
 
@@ -38,24 +38,27 @@ class ValueMap:
 
 
 def goal_grid(coarse: GoalSpace, low, high, template: np.ndarray, n: int, z: float) -> np.ndarray:
-    """(n*n, coarse_dim) coarse goals: the object part on an n x n grid at height z, the rest
-    (PushAndReach's gripper target) as in `template`. Row-major in y, then x."""
-    xs = np.linspace(low[0], high[0], n)
-    ys = np.linspace(low[1], high[1], n)
-    gx, gy = np.meshgrid(xs, ys)  # (n, n): rows are y
+    """(n*n, coarse_dim) coarse goals: the lead part (the object's target) on an n x n grid
+    at height z, the rest (PushAndReach's gripper target) as in `template`. Row-major in y,
+    then x."""
+    (x0, y0, _), (x1, y1, _) = low, high  # the lead part's range (Simulator.region_low/high)
+    gx, gy = np.meshgrid(np.linspace(x0, x1, n), np.linspace(y0, y1, n))  # (n, n): rows are y
     goals = np.repeat(np.asarray(template, dtype=np.float64)[None], n * n, axis=0)
-    dims = next(p.dims for p in coarse.parts if p.name == OBJECT_PART)
+    dims = coarse.lead.dims
     goals[:, dims[0]], goals[:, dims[1]], goals[:, dims[2]] = gx.ravel(), gy.ravel(), z
     return goals
 
 
 def value_map(policy: Policy, sim: Simulator, n: int = 24, z: float | None = None) -> ValueMap:
     """The critic's values from the simulator's current start state, over its goal range."""
-    z = float(sim.low[2]) if z is None else z
-    goals = goal_grid(sim.coarse, sim.low, sim.high, sim.goal, n, z)
+    z = float(sim.region_low[2]) if z is None else z
+    goals = goal_grid(sim.coarse, sim.region_low, sim.region_high, sim.goal, n, z)
     values = policy.value(sim.start_observation(), goals).reshape(n, n)
     return ValueMap(
-        np.linspace(sim.low[0], sim.high[0], n), np.linspace(sim.low[1], sim.high[1], n), z, values
+        np.linspace(sim.region_low[0], sim.region_high[0], n),
+        np.linspace(sim.region_low[1], sim.region_high[1], n),
+        z,
+        values,
     )
 
 
@@ -69,9 +72,9 @@ def success_map(
     """(n, n) final coarse success, and steps until the goal first held (T+1: never), of
     real rollouts from the current start to each grid goal. The steps are what a value
     estimates: -(1 - gamma^k) / (1 - gamma) for k steps of -1."""
-    z = float(sim.low[2]) if z is None else z
+    z = float(sim.region_low[2]) if z is None else z
     keep = sim.goal.copy()
-    goals = goal_grid(sim.coarse, sim.low, sim.high, keep, n, z)
+    goals = goal_grid(sim.coarse, sim.region_low, sim.region_high, keep, n, z)
     reached, steps = np.zeros(n * n, dtype=bool), np.zeros(n * n, dtype=np.int64)
     try:
         for k, g in enumerate(goals):

@@ -135,7 +135,7 @@ def summarize(target: float, write: bool = True) -> None:
         elif confirmed is None:
             old = next((m for m in lines if m["test_success"] >= target), None)
             seen = f"{old['wall_s'] / 60:.1f} min (24 episodes only)" if old else "not reached"
-            rows.append(f"| {name} | unconfirmed: {seen} | - | - | none (older run) |")
+            rows.append(f"| {name} | unconfirmed: {seen} | - | - | none (in progress, or an older run) |")
         else:
             rows.append(
                 f"| {name} | not confirmed in {last['wall_s'] / 60:.1f} (best 24-episode "

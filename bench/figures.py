@@ -4,6 +4,7 @@
     .venv/bin/protoge sweep experiments/fig3-pickandplace-reduced.json --workers 2
     .venv/bin/protoge sweep experiments/fig3-slide-reduced.json --workers 2
     .venv/bin/protoge sweep experiments/fig4-pushandreach-reduced.json --workers 2
+    .venv/bin/protoge sweep experiments/fig4-objgrip.json --workers 1      # 3 seeds, shipped Push source
     .venv/bin/protoge sweep experiments/all-push.json --workers 2          # ALL after the criteria change
     .venv/bin/protoge sweep experiments/all-pickandplace.json --workers 1
     .venv/bin/python bench/figures.py
@@ -50,6 +51,13 @@ FIGURES = [
         "docs/fig4-pushandreach.png",
         "Figure 4 (reduced): PushAndReach, scratch vs transfer from Push",
         "experiments/fig4-pushandreach-reduced.json",
+    ),
+    (
+        "fig4-objgrip",
+        "runs/fig4-objgrip",
+        "docs/fig4-objgrip.png",
+        "Figure 4: PushAndReach OBJGRIP-fa, scratch vs transfer from checkpoints/push-objgrip-futureactual",
+        "experiments/fig4-objgrip.json",
     ),
     (
         "all-push",

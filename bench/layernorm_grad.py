@@ -9,6 +9,8 @@ loses several per cent in them at the batch sizes used here (its fp32 kernel doe
 This bench measures that error against fp64 sums of the very same bf16 tensors, and
 times the native backward against the cheapest exact replacement found: the native
 kernel for the input gradient only, plus gamma and beta sums in fp32 with eager ops.
+The variants and the reference live in `agent.oracles` (tests/test_layernorm_grad.py
+holds them to torch's fp32 kernel).
 """
 
 from __future__ import annotations
@@ -23,58 +25,11 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from agent.oracles import exact_affine, make_case, native, reference, rel_error, upcast  # noqa: E402
 from bench.results import publish  # noqa: E402
 from bench.timing import rate  # noqa: E402
 
-aten = torch.ops.aten
-T = torch.Tensor
-Grads = tuple[T, T, T]  # input, gamma, beta
-EPS = 1e-5
 SHAPES = ((1000, 512), (1024, 256), (4000, 512))  # paper preset, cpu preset, a larger batch
-
-
-def make_case(rows: int, width: int, dtype: torch.dtype, seed: int) -> tuple[T, ...]:
-    """Pre-LN activations, an upstream gradient, fp32 affine parameters and the saved statistics."""
-    g = torch.Generator().manual_seed(seed)
-    z = torch.randn(rows, width, generator=g).to(dtype)
-    dy = torch.randn(rows, width, generator=g).to(dtype)
-    gamma = torch.rand(width, generator=g) + 0.5
-    beta = torch.randn(width, generator=g) * 0.1
-    _, mean, rstd = aten.native_layer_norm(z, (width,), gamma, beta, EPS)
-    return z, dy, gamma, beta, mean, rstd
-
-
-def native(z: T, dy: T, gamma: T, beta: T, mean: T, rstd: T) -> Grads:
-    return aten.native_layer_norm_backward(dy, z, (z.shape[1],), mean, rstd, gamma, beta, [True, True, True])
-
-
-def exact_affine(z: T, dy: T, gamma: T, beta: T, mean: T, rstd: T) -> Grads:
-    """Native input gradient; gamma and beta gradients summed in fp32."""
-    (dx, _, _) = aten.native_layer_norm_backward(
-        dy, z, (z.shape[1],), mean, rstd, gamma, beta, [True, False, False]
-    )
-    xhat_dy = torch.sub(z, mean).mul_(rstd).mul_(dy)
-    return dx, xhat_dy.sum(0), dy.sum(0, dtype=torch.float32)
-
-
-def upcast(z: T, dy: T, gamma: T, beta: T, mean: T, rstd: T) -> Grads:
-    """torch's fp32 kernel on fp32 copies; the input gradient goes back to bf16 for the matmuls."""
-    dx, dgamma, dbeta = native(z.float(), dy.float(), gamma, beta, mean, rstd)
-    return dx.to(z.dtype), dgamma, dbeta
-
-
-def reference(z: T, dy: T, gamma: T, beta: T, mean: T, rstd: T) -> Grads:
-    """fp64 maths on the same (bf16-valued) tensors and the same saved statistics."""
-    z, dy, m, s, gm = z.double(), dy.double(), mean.double(), rstd.double(), gamma.double()
-    xhat = (z - m) * s
-    dxhat = dy * gm
-    dx = s * (dxhat - dxhat.mean(1, keepdim=True) - xhat * (dxhat * xhat).mean(1, keepdim=True))
-    return dx, (dy * xhat).sum(0), dy.sum(0)
-
-
-def rel_error(got: torch.Tensor, ref: torch.Tensor) -> float:
-    """Largest error over the largest reference magnitude: scale-free, robust to near-zero entries."""
-    return float((got.double() - ref).abs().max() / ref.abs().max())
 
 
 def main() -> None:

@@ -9,7 +9,8 @@ the update as it is usually written: tensors built per field, for-loop Adam, the
 critic's gradients computed in the actor pass and thrown away, `.item()` for logging
 every step, polyak through a Python loop over parameters. The "autocast" row is this
 project's bf16 update with torch.autocast in place of its bf16 working copies
-(`agent.precision`), to show what those buy. The rows are measured
+(`agent.precision`), to show what those buy; it is `agent.oracles.autocast_update`,
+the oracle tests/test_precision.py holds the working-copy update to. The rows are measured
 interleaved in one process (round robin, best-of rounds), so machine noise hits them
 alike and the ratios mean something on a shared machine.
 """
@@ -30,9 +31,9 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from agent import acting  # noqa: E402
 from agent.config import TrainConfig, paper  # noqa: E402
 from agent.ddpg import DDPG  # noqa: E402
+from agent.oracles import autocast_update  # noqa: E402
 from agent.relabel import Batch, sample_batch  # noqa: E402
 from agent.train import Trainer  # noqa: E402
 from bench.results import publish  # noqa: E402
@@ -84,41 +85,6 @@ class PlainDDPG:
                     for p, tp in zip(net.parameters(), tgt.parameters(), strict=True):
                         tp.data.mul_(1 - cfg.polyak).add_(cfg.polyak * p.data)
         return {"critic_loss": critic_loss.item(), "actor_loss": actor_loss.item()}
-
-
-def autocast_update(agent: DDPG, batch: Batch) -> float:
-    """`agent`'s update as it was written before `agent.precision`: torch.autocast on the modules.
-
-    The bench's "autocast" row, and the oracle that tests/test_precision.py holds the
-    working-copy update to, bit for bit.
-    """
-    cfg = agent.cfg
-
-    def cast():
-        return acting.precision(cfg.amp, agent.device)
-
-    obs, goal, act, reward, next_obs = agent.to_tensors(batch)
-    x, x_next = agent.inputs(obs, goal), agent.inputs(next_obs, goal)
-    with torch.no_grad(), cast():
-        next_q = agent.critic_target(x_next, agent.actor_target(x_next)).float()
-        target = (reward.squeeze(1) + cfg.gamma * next_q).clamp(agent.q_min, 0.0)
-    with cast():
-        critic_loss = (agent.critic(x, act).float() - target).pow(2).mean()
-    agent.critic_opt.zero_grad()
-    critic_loss.backward()
-    agent.critic_opt.step()
-    agent.critic.requires_grad_(False)
-    with cast():
-        pi = agent.actor(x)
-        actor_loss = -agent.critic(x, pi).float().mean() + cfg.action_l2 * pi.float().pow(2).mean()
-    agent.actor_opt.zero_grad()
-    actor_loss.backward()
-    agent.actor_opt.step()
-    agent.critic.requires_grad_(True)
-    agent.updates += 1
-    if agent.updates % cfg.target_every == 0:
-        agent.polyak_update()
-    return float(critic_loss.detach())
 
 
 def filled_trainer(cfg: TrainConfig, d: Path, episodes: int) -> Trainer:

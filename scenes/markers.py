@@ -53,10 +53,10 @@ class GoalRegion:
         self.plane = None
         self.low = self.high = None
 
-    def show(self, goal_low, goal_high, start: tuple[np.ndarray, np.ndarray] | None) -> None:
-        """Draw the (coarse, object-part) goal range [low, high] and the start square."""
+    def show(self, low, high, start: tuple[np.ndarray, np.ndarray] | None) -> None:
+        """Draw the goal range, a box [low, high] of its lead part's points, and the start square."""
         self.clear()
-        low, high = np.asarray(goal_low, dtype=np.float64)[:3], np.asarray(goal_high, dtype=np.float64)[:3]
+        low, high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
         self.low, self.high = low, high
         z = float(low[2]) + REGION_LIFT
         edges = box_segments(low, high) if high[2] > low[2] else rectangle_segments(low, high, z)

@@ -7,8 +7,8 @@ import pytest
 
 from agent.config import cpu
 from agent.train import Trainer
+from app.headless import free_port  # noqa: F401  (one definition; the tests import it from here)
 from app.paths import REPO  # noqa: F401  (tests import it from here)
-from bench.soak import free_port  # noqa: F401  (one definition; the tests import it from here)
 
 #: `protoge train` flags for a run that finishes in seconds (jobs, sweeps, fault tests).
 TINY_ARGS = (

@@ -1,6 +1,7 @@
 """The lab refuses every page but its own and every client without its token (real sockets)."""
 
 import http.client
+import threading
 
 import pytest
 import viser
@@ -8,7 +9,7 @@ from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
 from app.server import Lab
-from tests.conftest import free_port
+from tests.conftest import free_port, wait_for
 
 TOKEN = "t0k3n-for-tests-only-0123456789"
 PROTOCOL = f"viser-v{viser.__version__}"
@@ -102,11 +103,42 @@ def test_an_upgrade_header_list_is_still_a_websocket_for_the_checks(lab):
     assert refused is not None and refused.status_code == 403 and b"origin" in refused.body
 
 
+def _camera_message() -> bytes:
+    """What a viser page sends once it has drawn: its camera. viser counts a client as
+    connected (and calls the lab's on_client_connect) only from this message on."""
+    import msgspec
+    from viser import _messages
+
+    camera = _messages.ViewerCameraMessage(
+        wxyz=(1.0, 0.0, 0.0, 0.0),
+        position=(0.0, 0.0, 1.0),
+        fov=1.0,
+        near=0.01,
+        far=100.0,
+        image_height=420,
+        image_width=640,
+        look_at=(0.0, 0.0, 0.0),
+        up_direction=(0.0, 0.0, 1.0),
+    )
+    return msgspec.msgpack.encode(camera.as_serializable_dict())
+
+
 def test_websocket_with_the_token_from_the_labs_page_gets_a_session(lab):
     own = f"http://127.0.0.1:{lab.server.get_port()}"
+    before = set(lab.sessions)
     with _ws(lab, own, cookie(lab)) as ws:
         first = ws.recv(timeout=20)  # viser starts streaming the scene and GUI at once
         assert len(first) > 0
+        ws.send(_camera_message())
+        reader = threading.Thread(target=lambda: [None for _ in ws], daemon=True)  # read as a page does
+        reader.start()
+        assert wait_for(lambda: len(set(lab.sessions) - before) == 1, 60), lab.sessions
+        (new,) = set(lab.sessions) - before
+        session = lab.sessions[new]
+        assert session.client.client_id == new  # a session of its own, for this client
+        session.wait_idle()
+        assert session.sim.env_name == "push" and session.agent_name == "push-objgrip-futureactual"
+    assert wait_for(lambda: set(lab.sessions) == before, 30)  # and it ends with the socket
 
 
 def test_no_token_is_loopback_only(tmp_path):

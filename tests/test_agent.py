@@ -10,6 +10,7 @@ from agent.checkpoint import WEIGHTS, CheckpointError
 from agent.config import cpu
 from agent.envs import make_env
 from agent.evaluate import evaluate_policy
+from agent.goals import goal_space
 from agent.policy import load_policy
 from agent.train import Trainer
 
@@ -62,9 +63,11 @@ def test_checkpoint_round_trip_gives_the_same_actions(trained_run):
     np.testing.assert_array_equal(policy(obs), a_agent)  # one acting path (agent.acting)
     batched = {k: np.stack([obs[k], obs[k]]) for k in ("observation", "desired_goal")}
     assert policy(batched).shape == (2, 4)
-    # It drives the unmodified gymnasium env directly.
+    # It drives the unmodified gymnasium env directly, acting as the trainer's agent does.
     for _ in range(3):
         obs, *_ = env.step(policy(obs))
+        a_agent = t2.agent.act(obs["observation"][None], t2.space.protoge(obs["desired_goal"])[None])[0]
+        np.testing.assert_array_equal(policy(obs), a_agent)
 
 
 @pytest.mark.parametrize(("overlap", "amp"), [(False, "none"), (True, "none"), (False, "bf16")])
@@ -114,42 +117,47 @@ def _copy_checkpoint(src, dst):
     return dst
 
 
+def _refused(path, file, problem):
+    """Loading `path` raises a CheckpointError that names `file` first, then `problem`."""
+    with pytest.raises(CheckpointError) as e:
+        load_policy(path)
+    message = str(e.value)
+    assert message.startswith(f"{file}: ") and problem in message, message
+
+
 def test_corrupt_checkpoints_are_refused(trained_run, tmp_path):
+    sha = "contents do not match the SHA-256 in meta.json"
     d = _copy_checkpoint(trained_run, tmp_path / "truncated")
     data = (d / WEIGHTS).read_bytes()
     (d / WEIGHTS).write_bytes(data[: len(data) // 2])
-    with pytest.raises(CheckpointError, match="weights.safetensors.*SHA-256"):
-        load_policy(d)
+    _refused(d, d / WEIGHTS, sha)
 
     d = _copy_checkpoint(trained_run, tmp_path / "flipped")
     data = bytearray((d / WEIGHTS).read_bytes())
     data[len(data) // 2] ^= 0x01
     (d / WEIGHTS).write_bytes(bytes(data))
-    with pytest.raises(CheckpointError, match="SHA-256"):
-        load_policy(d)
+    _refused(d, d / WEIGHTS, sha)
 
     d = _copy_checkpoint(trained_run, tmp_path / "badjson")
     (d / "meta.json").write_text("{not json")
-    with pytest.raises(CheckpointError, match="meta.json.*not valid JSON"):
-        load_policy(d)
+    _refused(d, d / "meta.json", "not valid JSON (JSONDecodeError)")
 
     d = _copy_checkpoint(trained_run, tmp_path / "foreign")
     (d / "meta.json").write_text(json.dumps({"format": "something-else"}))
-    with pytest.raises(CheckpointError, match="not a ProtoGE checkpoint"):
-        load_policy(d)
+    _refused(d, d / "meta.json", "not a ProtoGE checkpoint (format must be 'protoge-checkpoint/1')")
 
     d = _copy_checkpoint(trained_run, tmp_path / "wrongenv")
     meta = json.loads((d / "meta.json").read_text())
     meta["env"] = "reach"
     (d / "meta.json").write_text(json.dumps(meta))
-    with pytest.raises(CheckpointError, match="meta.json"):
-        load_policy(d)
+    with pytest.raises(ValueError) as no_such_space:  # Reach has no OBJGRIP: goal_space says so
+        goal_space("reach", "objgrip")
+    _refused(d, d / "meta.json", str(no_such_space.value))
 
-    with pytest.raises(CheckpointError, match="no such file"):
-        load_policy(tmp_path / "missing")
+    _refused(tmp_path / "missing", tmp_path / "missing", "no such file or directory")
     (tmp_path / "empty").mkdir()
-    with pytest.raises(CheckpointError, match="not a checkpoint"):
-        load_policy(tmp_path / "empty")
+    empty = tmp_path / "empty"
+    _refused(empty, empty, "not a checkpoint (expected meta.json and weights.safetensors")
 
 
 def test_transfer_init_checks_goal_dims(trained_run, tmp_path):
@@ -157,8 +165,12 @@ def test_transfer_init_checks_goal_dims(trained_run, tmp_path):
     p = load_policy(trained_run)
     for a, b in zip(t.agent.actor.parameters(), p.actor.parameters(), strict=True):
         torch.testing.assert_close(a, b)
-    with pytest.raises(CheckpointError, match="cannot start"):
+    with pytest.raises(CheckpointError) as e:
         Trainer(tiny("reach", "grip"), tmp_path / "u", init=trained_run)
+    assert str(e.value) == (
+        f"{trained_run / 'checkpoint'}: trained on push/objgrip (goal_dim 6), "
+        "which cannot start reach/grip (goal_dim 3)"
+    )
 
 
 def test_reach_learns(tmp_path):
@@ -187,23 +199,28 @@ def test_nan_losses_stop_the_run_and_keep_the_last_good_checkpoint(tmp_path):
 
     t = Trainer(tiny(episodes=12), tmp_path / "nan")
     real_update = t.agent.update
-    calls = {"n": 0}
+    poisoned_updates = []  # episodes at which an update reported a NaN loss
 
     def poisoned(batch):
-        calls["n"] += 1
         m = real_update(batch)
         if t.episodes >= 4:  # after the first checkpoint
             m["critic_loss"] = torch.tensor(float("nan"))
+            poisoned_updates.append(t.episodes)
         return m
 
     t.agent.update = poisoned
     with pytest.raises(TrainingError, match="critic_loss became nan"):
         t.run()
+    # The NaNs began after episode 4 and the run stopped at the next evaluation (episode
+    # 8, eval_every=4), not at the end (12).
+    assert poisoned_updates and min(poisoned_updates) == 4 and max(poisoned_updates) < 8
+    assert t.episodes == 8
     meta = json.loads((tmp_path / "nan" / "checkpoint" / "meta.json").read_text())
     assert meta["episodes"] == 4
-    load_policy(tmp_path / "nan")  # still a good checkpoint
+    assert load_policy(tmp_path / "nan").meta["episodes"] == 4  # the last good checkpoint still loads
     progress = json.loads((tmp_path / "nan" / "progress.json").read_text())
     assert progress["status"] == "failed" and "critic_loss became nan" in progress["error"]
+    assert progress["episodes"] == 8
 
 
 def test_nan_observations_stop_the_run(tmp_path, monkeypatch):

@@ -271,21 +271,27 @@ def test_random_gui_values_never_break_a_tab(shared_tab, values):
                 cb(SimpleNamespace(client=object(), target=s.set_goal_btn))
     s.wait_idle(timeout=60)
     assert s.worker.is_alive()
+    # It still does what it is asked: this env and agent, this goal, this speed, a rollout.
     s.enqueue(cmd.LoadEnv("push", "push-objgrip-futureactual"))
-    s.enqueue(cmd.SetGoal(np.array([1.3, 0.75, 0.42])))
+    s.wait_idle(timeout=60)
+    assert s.sim.env_name == "push" and s.agent_name == "push-objgrip-futureactual"
+    goal = np.array([1.3, 0.75, s.sim.low[2]])  # on the table top
+    s.enqueue(cmd.SetGoal(goal))
     s.enqueue(cmd.SetSpeed(4.0))
     s.enqueue(cmd.Play())
     s.wait_idle(timeout=60)
-    assert s.rollout is not None and s.sim.env_name == "push"
-    assert np.isfinite(s.playback.speed) and 0.1 <= s.playback.speed <= 4.0
+    np.testing.assert_array_equal(s.sim.goal, goal)
+    assert s.rollout is not None and len(s.rollout.success) == 51
+    np.testing.assert_array_equal(s.rollout.goal, goal)
+    assert s.playback.speed == 4.0
 
 
 def _client_sends(handle, value) -> bool:
     """Store `value` as viser's message handler does: cast to the widget's current type."""
     current = handle._impl.value
     try:
-        if isinstance(current, tuple):
-            value = tuple(type(current[0])(v) for v in value)
+        if isinstance(current, tuple):  # a vector: an earlier message may have left it empty
+            value = tuple((type(current[0]) if current else float)(v) for v in value)
         else:
             value = type(current)(value)
     except (TypeError, ValueError, OverflowError):

@@ -64,59 +64,142 @@ def damaged_meta(tmp_path):
     return d
 
 
+#: case -> (argv builder, the path the error names first (relative to tmp_path; None: no
+#: file is at fault), the problem it must state).
+SPEC = "spec.json"
 CASES = {
     # protoge sweep SPEC
-    "sweep-missing-file": (lambda t: ["sweep", str(t / "nope.json")], "no such file"),
-    "sweep-not-json": (lambda t: spec(t, "{'out': 1"), "not a JSON"),
-    "sweep-not-utf8": (lambda t: spec(t, b"\xff\xfe{}"), "UTF-8"),
-    "sweep-nested-too-deeply": (lambda t: spec(t, "[" * 100_000), "nested"),
-    "sweep-a-list": (lambda t: spec(t, [GROUP]), "object"),
-    "sweep-no-out": (lambda t: top_spec(t, out=None), "out"),
-    "sweep-no-groups": (lambda t: top_spec(t, groups=None), "groups"),
-    "sweep-groups-not-a-list": (lambda t: top_spec(t, groups=GROUP), "groups"),
-    "sweep-group-not-an-object": (lambda t: top_spec(t, groups=[3]), "object"),
-    "sweep-unknown-key": (lambda t: group_spec(t, sed=1), "sed"),
-    "sweep-unknown-top-level-key": (lambda t: top_spec(t, x=1), "unknown"),
-    "sweep-seed-not-int": (lambda t: group_spec(t, seed="x"), "seed"),
-    "sweep-negative-episodes": (lambda t: group_spec(t, episodes=-3), "episodes"),
-    "sweep-empty-axis": (lambda t: group_spec(t, seed=[]), "empty"),
-    "sweep-unknown-env": (lambda t: group_spec(t, env="nope"), "unknown env"),
-    "sweep-unknown-goal-space": (lambda t: group_spec(t, goal="nope"), "goal space"),
-    "sweep-unknown-override": (lambda t: group_spec(t, overrides={"hiden": 16}), "hiden"),
-    "sweep-override-wrong-type": (lambda t: group_spec(t, overrides={"hidden": "x"}), "hidden"),
-    "sweep-overrides-not-object": (lambda t: group_spec(t, overrides=[1]), "overrides"),
-    "sweep-duplicate-run": (lambda t: group_spec(t, seed=[0, 0]), "twice"),
-    "sweep-out-not-string": (lambda t: top_spec(t, out=5), "out"),
+    "sweep-missing-file": (lambda t: ["sweep", str(t / "nope.json")], "nope.json", "cannot read sweep spec"),
+    "sweep-not-json": (lambda t: spec(t, "{'out': 1"), SPEC, "not a JSON sweep spec (Expecting property"),
+    "sweep-not-utf8": (lambda t: spec(t, b"\xff\xfe{}"), SPEC, "not a JSON sweep spec (not UTF-8 text)"),
+    "sweep-nested-too-deeply": (lambda t: spec(t, "[" * 100_000), SPEC, "(nested too deeply)"),
+    "sweep-a-list": (
+        lambda t: spec(t, [GROUP]),
+        SPEC,
+        "is a JSON object with 'out' and 'groups', not a list",
+    ),
+    "sweep-no-out": (lambda t: top_spec(t, out=None), SPEC, "a sweep spec needs 'out'"),
+    "sweep-no-groups": (lambda t: top_spec(t, groups=None), SPEC, "a sweep spec needs 'groups'"),
+    "sweep-groups-not-a-list": (
+        lambda t: top_spec(t, groups=GROUP),
+        SPEC,
+        "'groups' must be a non-empty list of objects, got {'env': 'push'",
+    ),
+    "sweep-group-not-an-object": (
+        lambda t: top_spec(t, groups=[3]),
+        SPEC,
+        "group 0 must be an object of axes, got int",
+    ),
+    "sweep-unknown-key": (lambda t: group_spec(t, sed=1), SPEC, "group 0 has unknown keys ['sed']"),
+    "sweep-unknown-top-level-key": (lambda t: top_spec(t, x=1), SPEC, "unknown keys ['x']"),
+    "sweep-seed-not-int": (lambda t: group_spec(t, seed="x"), SPEC, "'seed' must be an integer"),
+    "sweep-negative-episodes": (
+        lambda t: group_spec(t, episodes=-3),
+        SPEC,
+        "'episodes' must be an integer >= 1 or a list of them, got -3",
+    ),
+    "sweep-empty-axis": (lambda t: group_spec(t, seed=[]), SPEC, "'seed' is an empty list"),
+    "sweep-unknown-env": (lambda t: group_spec(t, env="nope"), SPEC, "unknown env 'nope'"),
+    "sweep-unknown-goal-space": (
+        lambda t: group_spec(t, goal="nope"),
+        SPEC,
+        "unknown goal space 'nope' for env 'push'",
+    ),
+    "sweep-unknown-override": (
+        lambda t: group_spec(t, overrides={"hiden": 16}),
+        SPEC,
+        "unknown override 'hiden'",
+    ),
+    "sweep-override-wrong-type": (
+        lambda t: group_spec(t, overrides={"hidden": "x"}),
+        SPEC,
+        "override 'hidden' must be an integer, got 'x'",
+    ),
+    "sweep-overrides-not-object": (
+        lambda t: group_spec(t, overrides=[1]),
+        SPEC,
+        "'overrides' must be an object, got list",
+    ),
+    "sweep-duplicate-run": (
+        lambda t: group_spec(t, seed=[0, 0]),
+        SPEC,
+        "run push-obj-future-s0 appears twice",
+    ),
+    "sweep-out-not-string": (
+        lambda t: top_spec(t, out=5),
+        SPEC,
+        "'out' must be the sweep's output directory as a string, got 5",
+    ),
     # protoge plot RUN... --out X.png
-    "plot-missing-path": (lambda t: plot(t, t / "nope"), "no such file"),
-    "plot-run-without-config": (lambda t: plot(t, run_dir(t, None, "shipped")), "config.json"),
-    "plot-config-not-json": (lambda t: plot(t, run_dir(t, "{oops", "shipped")), "not JSON"),
-    "plot-config-not-object": (lambda t: plot(t, run_dir(t, "[1, 2]", "shipped")), "not an object"),
-    "plot-config-without-env": (lambda t: plot(t, run_dir(t, '{"goal": "obj"}', "shipped")), "env"),
+    "plot-missing-path": (lambda t: plot(t, t / "nope"), "nope", "no such file or directory"),
+    "plot-run-without-config": (
+        lambda t: plot(t, run_dir(t, None, "shipped")),
+        "run",
+        "not a run directory (no config.json)",
+    ),
+    "plot-config-not-json": (
+        lambda t: plot(t, run_dir(t, "{oops", "shipped")),
+        "run",
+        "config.json: not JSON",
+    ),
+    "plot-config-not-object": (
+        lambda t: plot(t, run_dir(t, "[1, 2]", "shipped")),
+        "run",
+        "config.json: a JSON list, not an object",
+    ),
+    "plot-config-without-env": (
+        lambda t: plot(t, run_dir(t, '{"goal": "obj"}', "shipped")),
+        "run",
+        "config.json: 'env' must be a string, got None",
+    ),
     "plot-config-unknown-env": (
         lambda t: plot(t, run_dir(t, '{"env": "x", "goal": "obj", "relabel": "future"}', "shipped")),
-        "unknown env",
+        "run",
+        "config.json: unknown env 'x'",
     ),
     "plot-metrics-without-usable-line": (
         lambda t: plot(t, run_dir(t, "shipped", 'junk\n[1]\n{"episodes": 5}\n{"test_success": 1}\n')),
-        "metrics.jsonl",
+        "run",
+        "metrics.jsonl: no usable line",
     ),
-    "plot-nothing-evaluated": (lambda t: plot(t, run_dir(t, "shipped", None)), "nothing to plot"),
+    "plot-nothing-evaluated": (
+        lambda t: plot(t, run_dir(t, "shipped", None)),
+        None,
+        "nothing to plot: no run among the given paths has an evaluation",
+    ),
     # protoge eval PATH
-    "eval-missing-path": (lambda t: ["eval", str(t / "nope")], "no such file"),
-    "eval-not-a-checkpoint": (lambda t: ["eval", str(run_dir(t))], "not a checkpoint"),
-    "eval-meta-not-json": (lambda t: ["eval", str(damaged_meta(t))], "not valid JSON"),
-    "eval-hidden-beyond-weights": (lambda t: ["eval", str(checkpoint(t, hidden=8192))], "hidden=8192"),
-    "eval-layers-beyond-weights": (lambda t: ["eval", str(checkpoint(t, layers=5))], "layers=5"),
-    "eval-act-dim-beyond-weights": (lambda t: ["eval", str(checkpoint(t, act_dim=7))], "act_dim=7"),
+    "eval-missing-path": (lambda t: ["eval", str(t / "nope")], "nope", "no such file or directory"),
+    "eval-not-a-checkpoint": (
+        lambda t: ["eval", str(run_dir(t))],
+        "run",
+        "not a checkpoint (expected meta.json and weights.safetensors here or in",
+    ),
+    "eval-meta-not-json": (lambda t: ["eval", str(damaged_meta(t))], "ckpt/meta.json", "not valid JSON"),
+    "eval-hidden-beyond-weights": (
+        lambda t: ["eval", str(checkpoint(t, hidden=8192))],
+        "ckpt/meta.json",
+        "hidden=8192, layers=3, obs_dim+goal_dim=31, act_dim=4 need actor.net.0.weight of shape (8192, 31)",
+    ),
+    "eval-layers-beyond-weights": (
+        lambda t: ["eval", str(checkpoint(t, layers=5))],
+        "ckpt/meta.json",
+        "layers=5, obs_dim+goal_dim=31, act_dim=4 do not fit weights.safetensors: it lacks actor.net.",
+    ),
+    "eval-act-dim-beyond-weights": (
+        lambda t: ["eval", str(checkpoint(t, act_dim=7))],
+        "ckpt/meta.json",
+        "act_dim=7 need actor.net.9.weight of shape (7, 256), weights.safetensors holds (4, 256)",
+    ),
     # protoge train
     "train-unknown-device": (
         lambda t: ["train", "--device", "nonsense", "--episodes", "1", "--out", str(t / "r")],
-        "device",
+        None,
+        "device must be cpu, cuda or cuda:N, got 'nonsense'",
     ),
     "train-resume-with-init": (
         lambda t: ["train", "--resume", str(t / "r"), "--init", str(SHIPPED)],
-        "--init",
+        None,
+        "--init applies only to a new run",
     ),
 }
 
@@ -127,6 +210,16 @@ def one_error_line(err: str, word: str) -> str:
     assert len(lines) == 1 and lines[0].startswith("error: ") and lines[0] != "error: ", err
     assert word.lower() in lines[0].lower(), err
     return lines[0]
+
+
+def names_the_file_and_problem(err: str, tmp_path, where: str | None, problem: str) -> None:
+    """One error line that starts with the file at fault (if one is) and states `problem`."""
+    line = one_error_line(err, problem)
+    assert problem in line, line  # exactly, not only ignoring case
+    if where is not None:
+        assert line.startswith(f"error: {tmp_path / where}: "), line
+    else:
+        assert str(tmp_path) not in line, line
 
 
 @pytest.fixture(autouse=True)
@@ -141,12 +234,12 @@ def no_sweep_runs(monkeypatch):
 
 @pytest.mark.parametrize("case", CASES, ids=str)
 def test_bad_input_gives_one_error_line_and_exit_2(case, tmp_path, capsys):
-    make_argv, word = CASES[case]
+    make_argv, where, problem = CASES[case]
     argv = make_argv(tmp_path)
     capsys.readouterr()
     assert main(argv) == 2
     out, err = capsys.readouterr()
-    one_error_line(err, word)
+    names_the_file_and_problem(err, tmp_path, where, problem)
     assert out == ""
 
 
@@ -197,7 +290,7 @@ def test_eval_checks_sizes_against_the_weights_before_building_the_net(tmp_path,
 )
 def test_the_real_entry_point_prints_only_the_error(case, tmp_path):
     # In-process calls miss what imports and interpreter shutdown print; one real process per command.
-    make_argv, word = CASES[case]
+    make_argv, where, problem = CASES[case]
     proc = subprocess.run(
         [sys.executable, "-m", "app.cli", *make_argv(tmp_path)],
         cwd=REPO,
@@ -206,5 +299,5 @@ def test_the_real_entry_point_prints_only_the_error(case, tmp_path):
         timeout=120,
     )
     assert proc.returncode == 2, proc.stderr
-    one_error_line(proc.stderr, word)
+    names_the_file_and_problem(proc.stderr, tmp_path, where, problem)
     assert proc.stdout == ""

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from app import commands as cmd
+from app.headless import CHROMIUM, browser
 from app.server import Lab
-from bench.soak import CHROMIUM, browser
 from tests.conftest import REPO, free_port, wait_for
 
 if not Path(CHROMIUM).exists():

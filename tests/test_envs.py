@@ -31,20 +31,27 @@ def test_coarse_space_matches_env(env):
     e = make_env(env)
     space = goal_space(env, coarse_space_name(env))
     rng = np.random.default_rng(0)
-    obs, _ = e.reset(seed=3)
-    successes = 0
+    compared = {True: 0, False: 0}  # the env's own verdicts the space was held to
+
+    def agrees(obs, reward, info):
+        np.testing.assert_array_equal(space.achieved(obs["observation"]), obs["achieved_goal"])
+        ok = bool(space.success(obs["achieved_goal"], obs["desired_goal"]))
+        assert ok == bool(info["is_success"])
+        assert space.reward(obs["achieved_goal"], obs["desired_goal"]) == reward
+        compared[ok] += 1
+
     for t in range(120):
         if t % 40 == 0:
             obs, _ = e.reset(seed=t)
         obs, reward, _, _, info = e.step(rng.uniform(-1, 1, 4))
-        np.testing.assert_array_equal(space.achieved(obs["observation"]), obs["achieved_goal"])
-        ok = space.success(obs["achieved_goal"], obs["desired_goal"])
-        assert bool(ok) == bool(info["is_success"])
-        assert space.reward(obs["achieved_goal"], obs["desired_goal"]) == reward
-        successes += int(ok)
-    # Success on the goal itself must also agree (random actions rarely succeed).
-    obs["observation"][list(space.achieved_index)] = obs["desired_goal"]
-    assert space.success(space.achieved(obs["observation"]), obs["desired_goal"])
+        agrees(obs, reward, info)
+    # Random actions (almost) never succeed: success is compared where the env itself
+    # reports it, with the goal placed where the achieved goal rests.
+    obs, _ = e.reset(seed=3)
+    e.unwrapped.goal = space.achieved(obs["observation"]).copy()
+    obs, reward, _, _, info = e.step(np.zeros(4))
+    agrees(obs, reward, info)
+    assert compared[True] >= 1 and compared[False] >= 1, compared
 
 
 def test_wrapper_uses_protoge_and_keeps_coarse_success():

@@ -1,8 +1,9 @@
-"""The LayerNorm-gradient bench's yardstick: its fp64 reference and exact variants agree with fp32 torch."""
+"""agent.oracles' LayerNorm gradients, the bench's yardstick: the fp64 reference and exact variants agree
+with fp32 torch."""
 
 import torch
 
-from bench.layernorm_grad import exact_affine, make_case, native, reference, rel_error, upcast
+from agent.oracles import exact_affine, make_case, native, reference, rel_error, upcast
 
 
 def test_reference_matches_torchs_fp32_kernel():

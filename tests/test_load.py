@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from app.headless import CHROMIUM, browser, cycle, open_tabs, squash
 from app.server import Lab
-from bench.soak import CHROMIUM, browser, cycle, open_tabs, squash
 from tests.conftest import REPO, free_port, wait_for
 
 if not Path(CHROMIUM).exists():

@@ -9,8 +9,8 @@ import torch
 from agent.config import cpu
 from agent.ddpg import DDPG, build_nets
 from agent.normalizer import Normalizer
+from agent.oracles import autocast_update
 from agent.relabel import Batch
-from bench.learner import autocast_update
 
 
 def agent_and_batches(amp: str) -> tuple[DDPG, list[Batch]]:

@@ -91,7 +91,7 @@ def test_batch_fractions_match_the_strategy(strategy, fractions):
         src = goal_sources(b, relabel_mix(strategy))
         got = [np.mean(src == k) for k in (FUTURE, ACTUAL, REAL)]
         np.testing.assert_allclose(got, fractions, atol=1.0 / b + 1e-9)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"relabel fractions must be >= 0 and sum to <= 1, got RelabelMix\("):
         RelabelMix(future=0.7, actual=0.5)
 
 

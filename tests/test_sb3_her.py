@@ -7,6 +7,8 @@ goals come from the training space's achieved goals (not only Protoges), their r
 are the goal space's own reward for them, and the trained model acts in the action box.
 """
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -49,8 +51,12 @@ def test_sb3_env_checker_accepts_the_id(env_id):
     # It calls compute_reward on the env it is given, and gymnasium's wrappers no
     # longer forward attributes, so PushAndReach (no ProtogeWrapper on top) is checked
     # unwrapped; SB3's buffer finds the method through `get_wrapper_attr` either way.
+    # The checker reports what it dislikes as warnings: accepting means none.
     env = gym.make(env_id)
-    sb3_check_env(env if isinstance(env, ProtogeWrapper) else env.unwrapped)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sb3_check_env(env if isinstance(env, ProtogeWrapper) else env.unwrapped)
+    assert not caught, [str(w.message) for w in caught]
 
 
 @pytest.mark.parametrize("env_id", list(CASES))

@@ -128,8 +128,10 @@ def test_markers_sit_at_the_goal_and_the_protoge():
         assert m.goal.visible and m.ghost.visible and not m.goal2.visible
         np.testing.assert_allclose(m.goal.position, g)
         np.testing.assert_allclose(m.ghost.position, g + [0, 0, 0.05])
-        m.show_path(np.array([[1.2, 0.7, 0.425], [1.25, 0.72, 0.425], [1.3, 0.75, 0.425]]))
-        assert m.path is not None
+        path = np.array([[1.2, 0.7, 0.425], [1.25, 0.72, 0.425], [1.3, 0.75, 0.425]])
+        m.show_path(path)
+        # One segment per step, each from one point of the path to the next.
+        np.testing.assert_allclose(m.path.points, np.stack([path[:-1], path[1:]], axis=1), atol=1e-6)
         m.show_path(None)
         assert m.path is None
         par = goal_space("pushandreach", "objgrip")

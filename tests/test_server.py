@@ -1,13 +1,16 @@
 """The lab's handlers without a browser: goals, rollouts, jobs, several sessions."""
 
 import json
+import re
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from app import commands as cmd
+from app.belief_layers import MISSED, REACHED
 from app.jobs import JobSpec, safe_child
+from app.markdown import escape
 from app.server import Lab
 from app.session import Session
 from app.train_process import train_command
@@ -32,7 +35,8 @@ def session(lab) -> Session:
 def test_session_starts_on_the_default_agent(lab):
     s = session(lab)
     try:
-        assert s.sim.env_name == "push" and s.policy is not None
+        assert s.sim.env_name == "push" and s.agent_name == "push-objgrip-futureactual"
+        assert s.policy.env == "push" and s.policy.space.name == "objgrip"
         assert "OBJGRIP" in s.space_md.content
         assert len(s.mj_scene.frames) == len(lab.scenes.get("push").bodies)
         assert s.mj_scene.headlight is not None  # Fetch keeps MuJoCo's headlight on
@@ -108,8 +112,12 @@ def test_switching_env_to_pushandreach_shows_both_targets(lab):
     try:
         s.enqueue(cmd.LoadEnv("pushandreach"))
         s.wait_idle()
-        assert s.sim.coarse.dim == 6 and s.policy is not None and s.policy.space.name == "all"
-        assert s.markers.goal2.visible and s.markers.readout.visible
+        assert s.sim.coarse.dim == 6 and s.agent_name == "pushandreach-all-futureactual"
+        assert s.policy.env == "pushandreach" and s.policy.space.name == "all"
+        # Both targets of the 6-D goal: the box's (red ball) and the gripper's (second ball).
+        assert s.markers.goal.visible and s.markers.goal2.visible and s.markers.readout.visible
+        np.testing.assert_allclose(s.markers.goal.position, s.sim.goal[:3])
+        np.testing.assert_allclose(s.markers.goal2.position, s.sim.goal[3:])
     finally:
         s.close()
 
@@ -128,13 +136,13 @@ def test_jobs_run_list_and_cancel(lab):
 
 
 def test_job_parameters_are_validated(lab):
-    with pytest.raises(ValueError, match="unknown env"):
+    with pytest.raises(ValueError, match="unknown env 'mars'"):
         lab.jobs.launch(JobSpec(env="mars"))
-    with pytest.raises(ValueError, match="episodes"):
+    with pytest.raises(ValueError, match=r"episodes must be an integer in \[1, "):
         lab.jobs.launch(JobSpec(episodes=10**9))
-    with pytest.raises(ValueError, match="valid"):
+    with pytest.raises(ValueError, match="unknown goal space 'fancy' for env 'push'; valid: "):
         lab.jobs.launch(JobSpec(env="push", goal="fancy"))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"^invalid name '\.\./\.\./etc'$"):
         lab.jobs.launch(JobSpec(env="pushandreach", init="../../etc"))
     assert not lab.runs_dir.exists() or not any(lab.runs_dir.iterdir())  # nothing was started
 
@@ -152,14 +160,15 @@ def test_a_crashing_job_reports_its_error(lab, tmp_path):
     )
     assert wait_for(lambda: {j.name: j.status for j in lab.jobs.list()}[name] == "failed", 60)
     job = {j.name: j for j in lab.jobs.list()}[name]
-    assert "SHA-256" in job.error
+    weights = (bad / "weights.safetensors").resolve()
+    assert f"{weights}: contents do not match the SHA-256 in meta.json" in job.error, job.error
 
 
 def test_safe_child_refuses_escapes(tmp_path):
     (tmp_path / "ok").mkdir()
     assert safe_child(tmp_path, "ok") == (tmp_path / "ok").resolve()
     for name in ("..", "../x", "/etc", "a/b", ""):
-        with pytest.raises(ValueError):
+        with pytest.raises(ValueError, match=f"^invalid name {re.escape(repr(name))}$"):
             safe_child(tmp_path, name)
     (tmp_path / "link").symlink_to("/etc")
     with pytest.raises(ValueError, match="outside"):
@@ -283,7 +292,7 @@ def test_closing_a_tab_mid_rollout_leaks_nothing(lab):
     assert s.sim is None
     t = session(lab)  # the server keeps serving new tabs
     try:
-        assert t.policy is not None
+        assert t.sim is not None and t.agent_name == "push-objgrip-futureactual"
     finally:
         t.close()
 
@@ -303,12 +312,15 @@ def test_a_corrupt_agent_is_refused_and_the_tab_keeps_working(lab, tiny_checkpoi
     try:
         s.enqueue(cmd.LoadAgent("runs/broken"))
         s.wait_idle()
-        assert "Refused" in s.message.content and "broken" in s.message.content
+        message = s.message.content
+        assert message.startswith("**Refused:** ") and "contents do not match the SHA-256" in message
+        assert escape(str(weights.resolve())) in message or str(weights.resolve()) in message, message
         s.enqueue(cmd.LoadAgent("push-objgrip-futureactual"))
         s.enqueue(cmd.RandomGoal())
         s.enqueue(cmd.Play())
         s.wait_idle()
         assert s.rollout is not None and len(s.rollout.success) == 51
+        np.testing.assert_array_equal(s.rollout.goal, s.sim.goal)
     finally:
         s.close()
 
@@ -463,8 +475,15 @@ def test_success_map_marks_reached_and_missed_goals(lab):
     try:
         s.enqueue(cmd.SuccessMap())
         s.wait_idle(timeout=120)
-        assert s.layers.success_layer is not None and s.layers.success_layer.points.shape == (25, 3)
-        assert s.success_bar.value == 100.0 and "/25** goals reached" in s.value_md.content
+        layer = s.layers.success_layer
+        assert layer is not None and layer.points.shape == (25, 3)
+        # Each goal is one dot, green if reached, red if missed, as the legend counts them.
+        reached = np.all(layer.colors == REACHED, axis=1)
+        missed = np.all(layer.colors == MISSED, axis=1)
+        assert np.all(reached ^ missed), layer.colors
+        hits = int(reached.sum())
+        assert f"**{hits}/25** goals reached (green), {25 - hits} missed (red)" in s.value_md.content
+        assert s.success_bar.value == 100.0
         s.enqueue(cmd.Reset(5))  # another start: the map was for the old one
         s.wait_idle()
         assert s.layers.success_layer is None

@@ -103,10 +103,11 @@ def test_local_and_ray_give_the_same_runs(tmp_path):
     results = run_sweep(load_spec(write_spec(tmp_path, local_out)), "local", workers=2)
     assert [r["status"] for r in results] == ["done", "done"]
     again = run_sweep(load_spec(write_spec(tmp_path, local_out)), "local", workers=2)
-    assert all(r["status"] == "done (skipped)" for r in again)
+    assert [r["status"] for r in again] == ["done (skipped)", "done (skipped)"]
 
     pytest.importorskip("ray")
-    run_sweep(load_spec(write_spec(tmp_path, ray_out)), "ray", workers=2)
+    results = run_sweep(load_spec(write_spec(tmp_path, ray_out)), "ray", workers=2)
+    assert [r["status"] for r in results] == ["done", "done"]
     a, b = _final_metrics(local_out), _final_metrics(ray_out)
     assert a.keys() == b.keys() and len(a) == 2
 

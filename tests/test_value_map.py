@@ -11,12 +11,23 @@ from tests.conftest import REPO
 
 def test_goal_grid_moves_only_the_object_part():
     sim = Simulator("pushandreach")
-    goals = goal_grid(sim.coarse, sim.low, sim.high, sim.goal, 3, 0.5)
+    goals = goal_grid(sim.coarse, sim.region_low, sim.region_high, sim.goal, 3, 0.5)
     assert goals.shape == (9, 6)
     np.testing.assert_allclose(goals[:, 3:], np.repeat(sim.goal[None, 3:], 9, axis=0))  # gripper target kept
     np.testing.assert_allclose(goals[:3, 0], np.linspace(sim.low[0], sim.high[0], 3))  # x along a row
     np.testing.assert_allclose(goals[::3, 1], np.linspace(sim.low[1], sim.high[1], 3))  # y down the rows
     assert np.all(goals[:, 2] == 0.5)
+    sim.close()
+
+
+def test_reach_places_goals_by_its_lead_part_the_gripper():
+    """Reach has no object: its goals, range and path are the gripper's (GoalSpace.lead)."""
+    sim = Simulator("reach")
+    assert sim.coarse.lead.name == "gripper"
+    np.testing.assert_allclose(sim.region_low, sim.low)
+    goals = goal_grid(sim.coarse, sim.region_low, sim.region_high, sim.goal, 2, 0.6)
+    np.testing.assert_allclose(goals[:, 0], [sim.low[0], sim.high[0]] * 2)
+    assert np.all(goals[:, 2] == 0.6)
     sim.close()
 
 
