@@ -30,6 +30,7 @@ from app.paths import REPO
 from app.train_process import train_command, train_config
 
 MAX_EPISODES = 100_000
+CANCEL_GRACE_S = 30.0  # SIGTERM, then SIGKILL if the trainer has not exited by then
 DEFAULT_AGENT = "push-objgrip-futureactual"
 INDEX_TTL_S = 0.5  # tabs asking within this share one scan
 LOG_TAIL_BYTES = 1500
@@ -217,8 +218,8 @@ class JobManager:
                 self.cancelled.add(name)
                 os.kill(int(progress["pid"]), signal.SIGTERM)  # that process only, not a group
         if proc is not None:  # outside the lock: launches need not wait for this
-            try:
-                proc.wait(timeout=10)
+            try:  # time to record "cancelled" itself, even on a machine this loaded
+                proc.wait(timeout=CANCEL_GRACE_S)
             except subprocess.TimeoutExpired:
                 proc.kill()
         self._index_at = -1.0
