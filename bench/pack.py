@@ -37,8 +37,8 @@ ARRANGEMENTS = (
 )
 
 
-def worker(runs: int, packed: bool, threads: int, seconds: float, first_seed: int) -> None:
-    """Time `runs` learners (one pack or one after another) and print steps/s summed over them."""
+def learners(runs: int, packed: bool, threads: int, first_seed: int):
+    """A step function: one gradient step of each of `runs` learners (one pack, or one by one)."""
     import numpy as np
     import torch
 
@@ -85,11 +85,73 @@ def worker(runs: int, packed: bool, threads: int, seconds: float, first_seed: in
 
     for _ in range(3):
         step()
+    return step
+
+
+def worker(runs: int, packed: bool, threads: int, seconds: float, first_seed: int) -> None:
+    """Time `runs` learners and print gradient steps/s summed over them."""
+    step = learners(runs, packed, threads, first_seed)
     n, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds or n < 3:
         step()
         n += 1
     print(json.dumps({"steps_per_s": n * runs / (time.perf_counter() - t0)}))
+
+
+#: torch ops by what they are, for the profile: where a step's time goes.
+OP_KINDS = {
+    "matmul": ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm"),
+    "LayerNorm kernels": ("aten::native_layer_norm", "aten::native_layer_norm_backward"),
+    "elementwise and reductions": (
+        "aten::mul",
+        "aten::addcmul",
+        "aten::add_",
+        "aten::add",
+        "aten::sub",
+        "aten::threshold_backward",
+        "aten::clamp_min_",
+        "aten::sum",
+        "aten::tanh",
+        "aten::tanh_backward",
+        "aten::pow",
+        "aten::mean",
+        "aten::clamp",
+        "aten::clamp_",
+        "aten::neg",
+        "aten::mse_loss",
+        "aten::cat",
+    ),
+    "optimizer": ("aten::_fused_adam_", "aten::_foreach_lerp_", "aten::_foreach_copy_"),
+}
+
+
+def profile(steps: int = 10) -> list[str]:
+    """Self CPU time per op kind: a pack of 4 against 4 learners one by one (1 thread, this process)."""
+    from torch.profiler import profile as torch_profile
+
+    rows = {}
+    for label, packed in (("4 learners one by one", False), ("pack of 4", True)):
+        step = learners(RUNS, packed, 1, 0)
+        with torch_profile() as prof:
+            for _ in range(steps):
+                step()
+        by_kind = dict.fromkeys([*OP_KINDS, "other (dispatch, copies, views, Python)"], 0.0)
+        total = 0.0
+        for ev in prof.key_averages():
+            t = ev.self_cpu_time_total / 1e3 / steps  # ms per step of all 4
+            total += t
+            kind = next((k for k, ops in OP_KINDS.items() if ev.key in ops), None)
+            by_kind[kind or "other (dispatch, copies, views, Python)"] += t
+        rows[label] = (by_kind, total)
+    labels = list(rows)
+    lines = [
+        f"| ms per step of all {RUNS} runs (1 thread, torch.profiler self time) | {' | '.join(labels)} |"
+    ]
+    lines.append("|---|" + "---|" * len(labels))
+    for kind in rows[labels[0]][0]:
+        lines.append(f"| {kind} | " + " | ".join(f"{rows[k][0][kind]:.1f}" for k in labels) + " |")
+    lines.append("| total | " + " | ".join(f"{rows[k][1]:.1f}" for k in labels) + " |")
+    return lines
 
 
 def measure(processes: int, runs: int, packed: bool, threads: int, seconds: float) -> float:
@@ -120,6 +182,8 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args()
+    where = profile()
+    print("\n".join(where), flush=True)
     best = {label: 0.0 for label, *_ in ARRANGEMENTS}
     for r in range(args.rounds):
         for label, processes, runs, packed, threads in ARRANGEMENTS:
@@ -137,6 +201,7 @@ def main() -> None:
     ]
     for label, v in best.items():
         lines.append(f"| {label} | {v:.1f} | {v / ref:.2f}x |")
+    lines += ["", "Where the time goes (same command, in its own process first):", "", *where]
     publish("pack", "Packed runs against separate runs (learner)", lines, write=not args.no_write)
 
 
