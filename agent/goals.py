@@ -137,10 +137,11 @@ class GoalSpace:
     def lead(self) -> Part:
         """The part a goal is placed by: a click, the drawn goal range, the path shown.
 
-        The first part: the object's target, or the gripper's where there is no object
-        (Reach).
+        The object's target, or the gripper's where there is no object (Reach). By name,
+        not position: ALL's first part is the gripper.
         """
-        return self.parts[0]
+        by_name = {p.name: p for p in self.parts}
+        return by_name.get(OBJECT_PART) or by_name[GRIPPER_PART]
 
     def lead_point(self, goal: np.ndarray) -> np.ndarray:
         """The lead part of goal(s) (..., dim): (..., 3)."""

@@ -1,9 +1,18 @@
-"""DDPG for K runs at once: the update of agent.ddpg over stacked networks (agent.stacked).
+"""DDPG for K runs at once: agent.ddpg's update over stacked networks (agent.stacked).
 
-Each member keeps its own normalizers, replay buffer and RNG (agent.pack); only the
-networks, their targets and the optimizers are shared tensors. Every member must have
-the same network shape and learning hyper-parameters (`pack_key`): the fused Adam
-takes one learning rate per tensor, and the batched matmuls one shape.
+Each member is an ordinary DDPG (its own normalizers; its caller keeps its buffer and
+RNG); only the networks, targets and optimizer state are stacked, and `push_members` /
+`member_optimizer_arrays` give each member's state back in a single run's layout.
+Every member must share the network shape and learning hyper-parameters
+(`SHARED_FIELDS`): the fused Adam takes one learning rate per tensor, the batched
+matmuls one shape. Runs of different seeds, relabel strategies, and goal spaces or
+envs of equal obs and goal dims can share a pack.
+
+Why the trainer does not pack runs: on this 2-core CPU a pack of 4 is slower than the
+same 4 learners one after another (bench/pack.py, docs/RESULTS.md "Packed runs"): the
+update is bound by per-element work that stacking does not shrink, and the
+per-member LayerNorm affine cannot use the fused kernel. On a GPU, where an update of
+this size is bound by kernel launches, stacking is the usual win; that is not measured.
 """
 
 from __future__ import annotations
@@ -43,11 +52,6 @@ SHARED_FIELDS = (
 )
 
 
-def pack_key(cfg: TrainConfig, obs_dim: int, goal_dim: int) -> tuple:
-    """Runs with equal keys can share a pack."""
-    return (obs_dim, goal_dim, *(getattr(cfg, f) for f in SHARED_FIELDS))
-
-
 class PackedDDPG:
     """K DDPG learners as one; `members[k]` starts as the run's own single-run networks."""
 
@@ -59,6 +63,8 @@ class PackedDDPG:
             for f in SHARED_FIELDS:
                 if getattr(m.cfg, f) != getattr(cfg, f):
                     raise ValueError(f"pack members differ in {f}: {getattr(m.cfg, f)} vs {getattr(cfg, f)}")
+        if len({m.updates for m in members}) != 1:
+            raise ValueError("pack members must start from the same update count (Adam's step is shared)")
         self.cfg, self.k = cfg, len(members)
         self.members = list(members)
         self.device = members[0].device
@@ -94,6 +100,7 @@ class PackedDDPG:
         for k, m in enumerate(self.members):
             for name, stacked in self.modules().items():
                 stacked.mlp.load_member(k, getattr(m, name).net)
+        self._norm_key = None  # a member may have loaded new statistics of the same count
 
     def push_members(self) -> None:
         """Each member's own networks <- its slice (before a member evaluates or saves)."""
@@ -150,14 +157,6 @@ class PackedDDPG:
         mean, inv = self._norm_tensors()
         clip = self.cfg.clip_obs
         return ((torch.cat([obs, goal], dim=-1) - mean) * inv).clamp_(-clip, clip)
-
-    @torch.no_grad()
-    def act(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        """Deterministic actions (K, N, act_dim) of each member's learning actor."""
-        o = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).to(self.device)
-        g = torch.from_numpy(np.ascontiguousarray(goal, dtype=np.float32)).to(self.device)
-        x = self.inputs(o, g).to(self.compute_dtype)
-        return self.actor.apply_params(self.working["actor"].get(), x).float().cpu().numpy()
 
     # -- learning -----------------------------------------------------------------
     def to_tensors(self, batches: Sequence[Batch]) -> tuple[torch.Tensor, ...]:

@@ -19,7 +19,7 @@ class WorkingParams:
     """The tensors `net` computes with during learning, in `net.parameters()` order.
 
     Cast: nn.Linear's parameters, and those of any module that sets `cast_to_compute`
-    (agent.stacked's layers, whose LayerNorm affine must stay in the compute dtype).
+    (agent.stacked's batched Linear layers).
     """
 
     def __init__(self, net: nn.Module, dtype: torch.dtype):

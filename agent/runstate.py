@@ -7,10 +7,10 @@
     RUN/resume/          everything to go on bit for bit: DDPG.state(), the replay buffer's
                          state under `replay.`, and the trainer's counters and RNG states
 
-Each component says what it saves (`state()` / `load_state()` on DDPG, Normalizer,
-EpisodeBuffer, Trainer); this module only puts those dicts into files and back, so a
-new saved field is an edit to one component. The trainer, `--init` transfer,
-`load_policy` and the lab all read through here.
+Each component says what it saves (`state()` / `load_state()` on DDPG, Normalizer and
+EpisodeBuffer; `counters()` / `load_counters()` on the Trainer); this module only puts
+those dicts into files and back, so a new saved field is an edit to one component.
+The trainer, `--init` transfer, `load_policy`, sweeps and the lab all read through here.
 """
 
 from __future__ import annotations
@@ -128,6 +128,18 @@ def read_transfer_source(path: Path, space: GoalSpace) -> tuple[dict[str, np.nda
             f"(goal_dim {space.dim})"
         )
     return tensors, str(directory)
+
+
+def has_resume(run_dir: Path) -> bool:
+    """Whether `--resume` can continue this run (a crash between renames leaves `resume.old`)."""
+    d = Path(run_dir)
+    return (d / rundir.RESUME).exists() or (d / f"{rundir.RESUME}.old").exists()
+
+
+def holds_run(run_dir: Path) -> bool:
+    """Whether a run (a checkpoint or resume state) already lives here: a new run must not overwrite it."""
+    d = Path(run_dir)
+    return (d / rundir.CHECKPOINT).exists() or has_resume(d)
 
 
 def read_config(run_dir: Path) -> TrainConfig:

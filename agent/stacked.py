@@ -1,6 +1,6 @@
 """K actor or critic networks of one shape held as one: stacked weights, batched matmuls.
 
-Packed runs (agent.pack) train K runs in one process. Member k's networks are the k-th
+A pack (agent.packed_ddpg) trains K runs' networks in one process. Member k's networks are the k-th
 slices of these tensors, laid out in the order `agent.networks.mlp` gives its
 parameters, so a member converts to and from an ordinary `Actor`/`Critic` by zipping
 parameter lists. Why one update over K slices is K independent updates: the packed
@@ -36,12 +36,10 @@ class StackedLinear(nn.Module):
 class StackedLayerNorm(nn.Module):
     """K LayerNorms over the last dim, each with its own affine parameters (K, width).
 
-    The affine step runs in the compute dtype (its parameters get working copies too):
-    a bf16 activation times an fp32 scale would promote to fp32 and feed fp32 into the
-    next bf16 matmul.
+    As in a single run under bf16 (agent.precision), the affine parameters stay fp32 and
+    the affine step runs in fp32 on the normalized bf16 activations; its result is cast
+    back to the activations' dtype for the next matmul.
     """
-
-    cast_to_compute = True
 
     def __init__(self, k: int, width: int, eps: float = 1e-5):
         super().__init__()
@@ -51,7 +49,7 @@ class StackedLayerNorm(nn.Module):
 
     def apply_params(self, w: torch.Tensor, b: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         y = F.layer_norm(x, (self.width,), eps=self.eps)
-        return torch.addcmul(b.unsqueeze(1), y, w.unsqueeze(1))
+        return torch.addcmul(b.unsqueeze(1), y, w.unsqueeze(1)).to(x.dtype)
 
 
 class StackedMLP(nn.Module):

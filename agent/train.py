@@ -310,7 +310,7 @@ class Trainer:
         )
 
     # -- state (agent.runstate puts these into the run directory) ----------------
-    def state(self) -> dict[str, Any]:
+    def counters(self) -> dict[str, Any]:
         """The trainer's own counters and RNG states (JSON), for `resume/`."""
         return {
             "episodes": self.episodes,
@@ -326,7 +326,7 @@ class Trainer:
             "env_rngs": [e.env.unwrapped.np_random.bit_generator.state for e in self.envs],
         }
 
-    def load_state(self, c: dict[str, Any]) -> None:
+    def load_counters(self, c: dict[str, Any]) -> None:
         self.episodes, self.env_steps, self.wall = c["episodes"], c["env_steps"], c["wall"]
         self.update_credit, self.evals = c["update_credit"], c["evals"]
         self.first_reset, self.train_successes = c["first_reset"], list(c["train_successes"])
@@ -337,7 +337,7 @@ class Trainer:
             e.env.unwrapped.np_random.bit_generator.state = s
 
     def save(self) -> None:
-        counters = self.state()
+        counters = self.counters()
         runstate.save(
             self.run_dir,
             policy=self.agent.policy_state(),
@@ -351,5 +351,5 @@ class Trainer:
         learner, replay, counters, source = runstate.read_resume(self.run_dir)
         self.agent.load_state(learner, source, updates=counters["updates"])
         self.buffer.load_state(replay)
-        self.load_state(counters)
+        self.load_counters(counters)
         runstate.truncate_metrics(self.run_dir, self.episodes)

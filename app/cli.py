@@ -66,7 +66,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 def _train(args: argparse.Namespace) -> int:
     from agent.rundir import run_name
-    from agent.runstate import read_config
+    from agent.runstate import holds_run, read_config
     from agent.train import Cancelled, Trainer
 
     if args.resume is not None and args.init is not None:
@@ -95,7 +95,7 @@ def _train(args: argparse.Namespace) -> int:
             **overrides,
         )
         run_dir = args.out or Path("runs") / run_name(cfg.env, cfg.goal, cfg.relabel, cfg.seed)
-        if (run_dir / "checkpoint").exists() or (run_dir / "resume").exists():
+        if holds_run(run_dir):
             print(
                 f"error: {run_dir} already holds a run; use --resume {run_dir} or another --out",
                 file=sys.stderr,

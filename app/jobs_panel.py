@@ -137,9 +137,15 @@ class JobsPanel:
 
     def _cancel(self) -> None:
         name = str(self.cancel_dd.value)
+        if not self.can_run_jobs:
+            self.message("**Refused:** this lab is read-only: only its operator stops jobs")
+            return
+        # A trainer gets up to CANCEL_GRACE_S to record its status: not on viser's callback thread.
+        self.message(f"Cancelling {escape(name)}...")
+        threading.Thread(target=self._cancel_job, args=(name,), name="cancel", daemon=True).start()
+
+    def _cancel_job(self, name: str) -> None:
         try:
-            if not self.can_run_jobs:
-                raise ValueError("this lab is read-only: only its operator stops jobs")
             self.jobs.cancel(name)
             self.message(f"Cancelled {escape(name)}")
         except (ValueError, OSError) as e:

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agent import rundir
+from agent import rundir, runstate
 from agent.config import TrainConfig
 from app.paths import REPO
 from app.train_process import resume_command, train_command, train_config
@@ -64,7 +64,7 @@ class RunSpec:
 
     def command(self) -> list[str]:
         d = self.run_dir
-        if (d / "resume").exists() or (d / "resume.old").exists():
+        if runstate.has_resume(d):
             return resume_command(d, self.episodes)  # a spec's larger budget grows a run
         extra = ["--out", str(d)]
         for k, v in self.overrides.items():
@@ -73,11 +73,36 @@ class RunSpec:
             extra += ["--init", str(self.init)]
         return train_command(self.env, self.goal, self.relabel, self.seed, self.preset, self.episodes, extra)
 
+    def check_resumable(self) -> None:
+        """A run that exists must be the one the spec asks for, up to its budget.
+
+        `--resume` continues with the run's own config.json, so a spec edited in any other
+        field (an override, the preset) would silently not apply: refuse it instead.
+        """
+        if not runstate.has_resume(self.run_dir):
+            return
+        saved, wanted = runstate.read_config(self.run_dir), self.config()
+        differ = [
+            f"{f.name}: run has {getattr(saved, f.name)!r}, spec {getattr(wanted, f.name)!r}"
+            for f in dataclasses.fields(TrainConfig)
+            if f.name not in ("episodes", "extra") and getattr(saved, f.name) != getattr(wanted, f.name)
+        ]
+        if differ:
+            raise ValueError(
+                f"{self.run_dir} exists with another config ({'; '.join(differ)}): "
+                "move it away, or give the spec another out"
+            )
+
     def done(self) -> bool:
-        """Finished at this spec's budget: a run done at fewer episodes goes on by `--resume`."""
+        """Finished at this spec's budget: a run done at fewer episodes goes on by `--resume`.
+
+        A grown run matches one trained straight to the new budget when the old budget
+        is a multiple of `eval_every`; otherwise it carries one extra evaluation at the
+        old end, which shifts the seeds of the evaluations after it.
+        """
         try:
-            progress = json.loads((self.run_dir / "progress.json").read_text())
-        except (OSError, ValueError):
+            progress = rundir.read_json_object(self.run_dir / rundir.PROGRESS)
+        except rundir.UnreadableFile:
             return False
         episodes = progress.get("episodes")
         return progress.get("status") == "done" and isinstance(episodes, int) and episodes >= self.episodes
@@ -219,6 +244,7 @@ def load_spec(path: Path) -> list[list[RunSpec]]:
             run = RunSpec(out=out, overrides=dict(overrides), **dict(zip(AXES, values, strict=True)))
             try:
                 run.config()
+                run.check_resumable()
             except ValueError as e:
                 raise ValueError(f"{where} ({run.name}): {e}") from None
             if run.run_dir in seen:

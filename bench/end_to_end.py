@@ -44,7 +44,9 @@ PNG = ROOT / "docs" / "end-to-end-push.png"
 
 CONFIRM = "confirm.jsonl"
 CONFIRM_EPISODES = 100
-CONFIRM_SEED_BASE = 7_000_001  # apart from the training evaluations' seeds (agent.train)
+# Far from the training evaluations' seeds (agent.train.EVAL_SEED_BASE + 24 per evaluation)
+# and the training envs' first resets (seed * 10_000 + env) for any seed below 200,000.
+CONFIRM_SEED_BASE = 2_000_000_011
 
 
 class Reached(Exception):
@@ -61,6 +63,8 @@ def train(preset_name: str, seed: int, episodes: int, target: float, minutes: fl
         print(f"{run}: exists, skipped (delete it to rerun)")
         return
 
+    run.mkdir(parents=True, exist_ok=True)
+    (run / CONFIRM).touch()  # present from the start: "no line" means "no hit confirmed yet"
     confirmed = 0
 
     def stop(t: Trainer, last: dict) -> None:
@@ -132,10 +136,10 @@ def summarize(target: float, write: bool = True) -> None:
         if hit:
             minutes = hit["wall_s"] / 60
             rows.append(f"| {name} | {minutes:.1f} | {hit['episodes']} | {hit['env_steps']} | {tried} |")
-        elif confirmed is None:
+        elif confirmed is None:  # SB3's baseline, or a run made before confirmations
             old = next((m for m in lines if m["test_success"] >= target), None)
             seen = f"{old['wall_s'] / 60:.1f} min (24 episodes only)" if old else "not reached"
-            rows.append(f"| {name} | unconfirmed: {seen} | - | - | none (in progress, or an older run) |")
+            rows.append(f"| {name} | unconfirmed: {seen} | - | - | not confirmed by this bench |")
         else:
             rows.append(
                 f"| {name} | not confirmed in {last['wall_s'] / 60:.1f} (best 24-episode "

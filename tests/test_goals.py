@@ -176,3 +176,14 @@ def test_goal_spaces_name_their_parts():
     assert goal_space("push", "obj").part(g[:3], "gripper") is None
     par = goal_space("pushandreach", "objgrip")
     assert [p.name for p in par.parts] == ["object", "gripper"]
+
+
+def test_the_lead_part_is_the_object_target_or_else_the_gripper():
+    """Clicks, the goal range and the path follow the object (Reach: the gripper), in every space."""
+    g = np.arange(25.0)
+    assert goal_space("push", "all").lead.name == "object"  # ALL lists the gripper first
+    np.testing.assert_array_equal(goal_space("push", "all").lead_point(g), g[3:6])
+    assert goal_space("pushandreach", "objgrip").lead.name == "object"
+    assert goal_space("reach", "grip").lead.name == "gripper"
+    for env in ("push", "pickandplace", "slide"):
+        np.testing.assert_array_equal(goal_space(env, coarse_space_name(env)).lead_point(g[:3]), g[:3])

@@ -88,6 +88,11 @@ def test_member_state_round_trips_through_a_single_run_layout():
 
 
 def test_bf16_members_stay_close_to_their_single_runs():
+    """bf16 rounds differently in batched and single matmuls; the losses still agree at every step.
+
+    (Parameters are no test here: Adam turns a sign flip of a near-zero gradient into a
+    full step, so after a few steps they differ by about what they moved.)
+    """
     seeds = (0, 1)
     singles, packed_members = _members(seeds, amp="bf16"), _members(seeds, amp="bf16")
     pack = PackedDDPG(packed_members)
@@ -95,9 +100,10 @@ def test_bf16_members_stay_close_to_their_single_runs():
     for _ in range(5):
         batches = [_batch(r) for r in rngs]
         got = pack.update(batches)
-        want = [m.update(b) for m, b in zip(singles, batches, strict=True)]
-    for k in range(2):
-        assert got["critic_loss"][k].item() == pytest.approx(want[k]["critic_loss"].item(), rel=0.05)
+        for k, (m, b) in enumerate(zip(singles, batches, strict=True)):
+            want = m.update(b)
+            for key in ("critic_loss", "actor_loss"):
+                assert got[key][k].item() == pytest.approx(want[key].item(), rel=0.02, abs=0.01), key
 
 
 def test_members_must_share_the_learning_hyper_parameters():

@@ -2,6 +2,7 @@
 
 import json
 import re
+import time
 from types import SimpleNamespace
 
 import numpy as np
@@ -468,6 +469,25 @@ def test_watch_a_job_learn_loads_each_new_checkpoint(lab):
     finally:
         s.close()
         lab.jobs.cancel(name)
+
+
+def test_the_cancel_button_answers_at_once_and_the_job_records_cancelled(lab):
+    """The trainer may take seconds to stop; the click must not hold viser's callback thread."""
+    name = lab.jobs.launch(JobSpec(env="reach", goal="grip", episodes=5000, extra_args=TINY))
+    s = session(lab)
+    try:
+        panel = s.jobs_panel
+        assert wait_for(lambda: (lab.runs_dir / name / "progress.json").exists(), 60)
+        panel.refresh()
+        panel.cancel_dd.value = name
+        t0 = time.monotonic()
+        for cb in panel.cancel_btn._impl.update_cb:
+            cb(SimpleNamespace(client=object(), target=panel.cancel_btn))
+        assert time.monotonic() - t0 < 1.0
+        assert wait_for(lambda: f"Cancelled {name}" in s.message.content, 60), s.message.content
+        assert {j.name: j.status for j in lab.jobs.list(fresh=True)}[name] == "cancelled"
+    finally:
+        s.close()
 
 
 def test_success_map_marks_reached_and_missed_goals(lab):

@@ -94,6 +94,17 @@ def test_a_larger_budget_grows_finished_runs_where_they_stopped(tmp_path):
     assert got == rows(straight)
 
 
+def test_a_spec_edited_beyond_its_budget_is_refused_for_existing_runs(tmp_path):
+    """--resume would go on with the run's own config: an edited override must not be ignored."""
+    out = tmp_path / "edited"
+    run_sweep(load_spec(write_spec(tmp_path, out, seeds=(0,), episodes=2)), "local", workers=1)
+    spec = json.loads(write_spec(tmp_path, out, seeds=(0,), episodes=4).read_text())
+    spec["groups"][0]["overrides"]["hidden"] = 32
+    (tmp_path / "edited.json").write_text(json.dumps(spec))
+    with pytest.raises(ValueError, match=r"exists with another config \(hidden: run has 16, spec 32\)"):
+        load_spec(tmp_path / "edited.json")
+
+
 def _final_metrics(out):
     return {d.name: (d / "metrics.jsonl").read_text() for d in sorted(out.iterdir()) if d.is_dir()}
 
