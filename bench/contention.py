@@ -83,11 +83,52 @@ def _wait_progress(path: Path, ok, timeout: float) -> dict:
     raise TimeoutError(f"{path} did not show training within {timeout} s")
 
 
+def thread_arithmetic(updates: int = 5) -> list[str]:
+    """Whether the thread count changes the numbers: the same cpu-preset updates on 1 and 2 threads.
+
+    If it does, a thread count picked from the machine's load would make a run depend on
+    what else ran, and a resumed run would not continue bit for bit.
+    """
+    import numpy as np
+    import torch
+
+    from agent.config import cpu
+    from agent.packed_ddpg import fresh_member
+    from agent.relabel import Batch
+
+    losses = {}
+    for threads in (1, 2):
+        torch.set_num_threads(threads)
+        m = fresh_member(cpu("push", seed=0), 25, 6, 4)
+        rng = np.random.default_rng(0)
+        m.obs_norm.update(rng.standard_normal((100, 25)))
+        m.goal_norm.update(rng.standard_normal((100, 6)))
+        f, n = np.float32, 1024
+        losses[threads] = [
+            m.update(
+                Batch(
+                    *(rng.standard_normal((n, d)).astype(f) for d in (25, 6)),
+                    rng.uniform(-1, 1, (n, 4)).astype(f),
+                    -(rng.random(n) < 0.7).astype(f),
+                    rng.standard_normal((n, 25)).astype(f),
+                )
+            )["critic_loss"].item()
+            for _ in range(updates)
+        ]
+    one, two = (", ".join(f"{v:.6f}" for v in losses[t]) for t in (1, 2))
+    verdict = "bit-identical" if losses[1] == losses[2] else "they differ"
+    return [f"Critic losses of {updates} identical updates, 1 thread: {one}; 2 threads: {two} ({verdict})."]
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=60.0)
     p.add_argument("--no-write", action="store_true")
+    p.add_argument("--arithmetic-only", action="store_true", help="only the 1-vs-2-thread numbers check")
     args = p.parse_args()
+    if args.arithmetic_only:
+        print("\n".join(thread_arithmetic()))
+        return
     rows = {}
     for label, threads, overlap, env in ARRANGEMENTS:
         for busy in (False, True):
@@ -107,6 +148,7 @@ def main() -> None:
             f"| {label} | {'one busy core' if busy else 'none'} | {r['updates_per_s']:.1f} | "
             f"{r['transitions_per_s']:.0f} | {ratio:.2f} | {r['updates_per_s'] / best:.2f} |"
         )
+    lines += ["", *thread_arithmetic()]
     publish("contention", "Threads under contention (cpu preset)", lines, write=not args.no_write)
 
 

@@ -39,7 +39,7 @@ from bench.results import write_block  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 RUNS = ROOT / "runs" / "e2e"
-PNG = ROOT / "docs" / "end-to-end-push.png"
+PNG = ROOT / "docs" / "end-to-end-push-confirmed.png"
 
 
 CONFIRM = "confirm.jsonl"
@@ -165,18 +165,16 @@ def summarize(target: float, write: bool = True) -> None:
         return
     save_png(fig, PNG, dpi=110)
     lines = [
-        "Commands: `.venv/bin/python bench/end_to_end.py --preset cpu --seeds 0 1` (and "
-        "`--seeds 0 --overlap --threads 1` for the overlap row, `--preset paper --seeds 0 --minutes 45` "
-        "for the paper row), then "
-        "`/tmp/sb3venv/bin/python bench/sb3_baseline.py --seed 0 --minutes 20` (see its docstring for the "
-        f"venv), then `.venv/bin/python bench/end_to_end.py --summarize-only` ({time.strftime('%Y-%m-%d')}, "
-        f"{platform.processor() or platform.machine()}; which runs had the machine alone is said below).",
+        "Commands: `.venv/bin/python bench/end_to_end.py --preset cpu --seeds 10 11 12 --episodes 3000`, "
+        "then `.venv/bin/python bench/end_to_end.py --summarize-only` "
+        f"({time.strftime('%Y-%m-%d')}, {platform.processor() or platform.machine()}; what else ran "
+        "on the machine is said below). Every row's hit is confirmed on 100 fresh episodes.",
         "",
-        "![success against wall-clock](end-to-end-push.png)",
+        f"![success against wall-clock]({PNG.name})",
         "",
         *table,
     ]
-    write_block("end-to-end", "End to end: minutes to 0.9 on FetchPush", lines)
+    write_block("end-to-end-confirmed", "End to end, confirmed: minutes to 0.9 on FetchPush", lines)
 
 
 def parse_set(item: str) -> tuple[str, object]:
