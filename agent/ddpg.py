@@ -50,12 +50,7 @@ class DDPG:
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.obs_norm = obs_norm
         self.goal_norm = goal_norm
-        fused = self.device.type in ("cpu", "cuda")
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor, fused=fused)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic, fused=fused)
-        self.q_min = -1.0 / (1.0 - cfg.gamma)
-        self.compute_dtype = torch.bfloat16 if cfg.amp == "bf16" else torch.float32
-        self.working = {name: WorkingParams(net, self.compute_dtype) for name, net in self.modules().items()}
+        setup_learning(self)
         self.updates = 0
         self.input_norm = acting.InputNorm(obs_norm, goal_norm, cfg.clip_obs, self.device)
 
@@ -139,6 +134,19 @@ class DDPG:
         for name, opt in self.optimizers().items():
             load_optimizer_arrays(name, opt, state)
         self.updates = updates
+
+
+def setup_learning(learner) -> None:
+    """Optimizers, target bound and bf16 working copies for `learner`'s networks (DDPG or a pack)."""
+    cfg = learner.cfg
+    fused = learner.device.type in ("cpu", "cuda")
+    learner.actor_opt = torch.optim.Adam(learner.actor.parameters(), lr=cfg.lr_actor, fused=fused)
+    learner.critic_opt = torch.optim.Adam(learner.critic.parameters(), lr=cfg.lr_critic, fused=fused)
+    learner.q_min = -1.0 / (1.0 - cfg.gamma)
+    learner.compute_dtype = torch.bfloat16 if cfg.amp == "bf16" else torch.float32
+    learner.working = {
+        name: WorkingParams(net, learner.compute_dtype) for name, net in learner.modules().items()
+    }
 
 
 def learn(learner, obs, goal, act, reward, next_obs) -> dict[str, torch.Tensor]:

@@ -24,9 +24,16 @@ import torch
 from torch import nn
 
 from agent.config import TrainConfig
-from agent.ddpg import DDPG, build_nets, learn, load_optimizer_arrays, optimizer_arrays, polyak_update
+from agent.ddpg import (
+    DDPG,
+    build_nets,
+    learn,
+    load_optimizer_arrays,
+    optimizer_arrays,
+    polyak_update,
+    setup_learning,
+)
 from agent.normalizer import Normalizer
-from agent.precision import WorkingParams
 from agent.relabel import Batch
 from agent.stacked import StackedActor, StackedCritic
 
@@ -77,12 +84,7 @@ class PackedDDPG:
         for stacked in (self.actor_target, self.critic_target):
             stacked.requires_grad_(False)
         self.pull_members()
-        fused = self.device.type in ("cpu", "cuda")
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor, fused=fused)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic, fused=fused)
-        self.q_min = -1.0 / (1.0 - cfg.gamma)
-        self.compute_dtype = torch.bfloat16 if cfg.amp == "bf16" else torch.float32
-        self.working = {name: WorkingParams(net, self.compute_dtype) for name, net in self.modules().items()}
+        setup_learning(self)
         self.updates = members[0].updates
         self._norm_key: tuple | None = None
 
