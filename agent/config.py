@@ -159,9 +159,9 @@ def paper(env: str = "push", **overrides: Any) -> TrainConfig:
 
 
 #: What the `cpu` preset changes relative to `paper` (measurements: docs/RESULTS.md).
-#: threads=1: two OpenMP threads fall to 0.15 of their speed when another process takes
-#: part of a core (a lab tab, a second run), one thread keeps 1.05 and loses 9 % alone
-#: (`bench/contention.py`, RESULTS "Threads under contention").
+#: threads=1: two OpenMP threads fall to 0.12-0.15 of their speed when another process
+#: takes part of a core (a lab tab, a second run); one thread keeps 0.99-1.05 and is
+#: 10-30 % slower alone (`bench/contention.py`, RESULTS "Threads under contention").
 CPU_CHANGES: dict[str, Any] = dict(
     preset="cpu", n_envs=8, hidden=256, batch_size=1024, amp="bf16", warmup_transitions=2000, threads=1
 )
