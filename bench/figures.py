@@ -56,7 +56,7 @@ FIGURES = [
         "fig4-objgrip",
         "runs/fig4-objgrip",
         "docs/fig4-objgrip.png",
-        "Figure 4: PushAndReach OBJGRIP-fa, scratch vs transfer from checkpoints/push-objgrip-futureactual",
+        "Figure 4: PushAndReach OBJGRIP-fa, scratch vs transfer from the shipped Push agent (5,000 episodes)",
         "experiments/fig4-objgrip.json",
     ),
     (
