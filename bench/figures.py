@@ -5,6 +5,8 @@
     .venv/bin/protoge sweep experiments/fig3-slide-reduced.json --workers 2
     .venv/bin/protoge sweep experiments/fig4-pushandreach-reduced.json --workers 2
     .venv/bin/protoge sweep experiments/fig4-objgrip.json --workers 1      # 3 seeds, shipped Push source
+    .venv/bin/protoge sweep experiments/fig4-all.json --workers 2          # 3 seeds, shipped Push ALL source
+    .venv/bin/protoge sweep experiments/fig3-push-long.json --workers 2    # 18 runs of 5,000 episodes
     .venv/bin/protoge sweep experiments/all-push.json --workers 2          # ALL after the criteria change
     .venv/bin/protoge sweep experiments/all-pickandplace.json --workers 1
     .venv/bin/python bench/figures.py
@@ -58,6 +60,20 @@ FIGURES = [
         "docs/fig4-objgrip.png",
         "Figure 4: PushAndReach OBJGRIP-fa, scratch vs transfer from the shipped Push agent (5,000 episodes)",
         "experiments/fig4-objgrip.json",
+    ),
+    (
+        "fig4-all",
+        "runs/fig4-all",
+        "docs/fig4-all.png",
+        "Figure 4: PushAndReach ALL-fa, scratch vs transfer from the shipped Push ALL agent",
+        "experiments/fig4-all.json",
+    ),
+    (
+        "fig3-push-long",
+        "runs/fig3-push-long",
+        "docs/fig3-push-long.png",
+        "Figure 3 at length: FetchPush, six configurations, 3 seeds, 5,000 episodes",
+        "experiments/fig3-push-long.json",
     ),
     (
         "all-push",
