@@ -90,6 +90,7 @@ class Trainer:
         self.rng = np.random.default_rng(cfg.seed)
         self.space: GoalSpace = goal_space(cfg.env, cfg.goal)
         self.coarse: GoalSpace = goal_space(cfg.env, coarse_space_name(cfg.env))
+        self.act_dim = int(self.envs[0].env.action_space.shape[0])
         self.collect_rng = np.random.default_rng([cfg.seed, 1])  # the collector thread's (overlap)
         self.episodes = 0
         self.env_steps = 0
@@ -174,7 +175,7 @@ class Trainer:
         cfg, n, T = self.cfg, self.cfg.n_envs, EPISODE_STEPS
         obs = np.zeros((n, T + 1, self.space.obs_dim))
         dg = np.zeros((n, T, self.space.dim))
-        act = np.zeros((n, T, 4))
+        act = np.zeros((n, T, self.act_dim))
         coarse_goal = np.zeros((n, self.coarse.dim))
         for i, env in enumerate(self.envs):
             o = env.reset(seed=cfg.seed * 10_000 + i if self.first_reset else None)
@@ -183,12 +184,12 @@ class Trainer:
         dg[:] = self.space.protoge(coarse_goal)[:, None]
         for t in range(T):
             if warm:
-                a = rng.uniform(-1, 1, (n, 4))
+                a = rng.uniform(-1, 1, (n, self.act_dim))
             else:
                 a = self.agent.act(obs[:, t], dg[:, t], actor)
                 a = np.clip(a + cfg.noise * rng.standard_normal(a.shape), -1, 1)
                 rand = rng.random(n) < cfg.epsilon
-                a[rand] = rng.uniform(-1, 1, (int(rand.sum()), 4))
+                a[rand] = rng.uniform(-1, 1, (int(rand.sum()), self.act_dim))
             act[:, t] = a
             for i, env in enumerate(self.envs):
                 obs[i, t + 1] = env.step(a[i])
@@ -344,7 +345,7 @@ class Trainer:
             learner=self.agent.state(),
             replay=self.buffer.state(),
             counters=counters,
-            meta=runstate.policy_meta(self.cfg, self.space, self.envs[0].env.action_space.shape[0], counters),
+            meta=runstate.policy_meta(self.cfg, self.space, self.act_dim, counters),
         )
 
     def load_resume(self) -> None:
