@@ -70,6 +70,8 @@ class PackedDDPG:
             for f in SHARED_FIELDS:
                 if getattr(m.cfg, f) != getattr(cfg, f):
                     raise ValueError(f"pack members differ in {f}: {getattr(m.cfg, f)} vs {getattr(cfg, f)}")
+        if len({m.actor.net[0].in_features for m in members}) != 1:
+            raise ValueError("pack members need equal obs + goal dims (one stacked input layer)")
         if len({m.updates for m in members}) != 1:
             raise ValueError("pack members must start from the same update count (Adam's step is shared)")
         self.cfg, self.k = cfg, len(members)
