@@ -9,7 +9,7 @@
     .venv/bin/protoge sweep experiments/fig3-push-long.json --workers 2    # 18 runs of 5,000 episodes
     .venv/bin/protoge sweep experiments/all-push.json --workers 2          # ALL after the criteria change
     .venv/bin/protoge sweep experiments/all-pickandplace.json --workers 1
-    .venv/bin/python bench/figures.py
+    .venv/bin/python bench/figures.py                 # every panel; or name some: ... figures.py fig4-objgrip
 
 Only runs that exist are plotted; an unfinished run's curve simply ends early.
 """
@@ -58,21 +58,21 @@ FIGURES = [
         "fig4-objgrip",
         "runs/fig4-objgrip",
         "docs/fig4-objgrip.png",
-        "Figure 4: PushAndReach OBJGRIP-fa, scratch vs transfer from the shipped Push agent (5,000 episodes)",
+        "Figure 4: PushAndReach OBJGRIP-fa, scratch vs transfer from Push (3 seeds)",
         "experiments/fig4-objgrip.json",
     ),
     (
         "fig4-all",
         "runs/fig4-all",
         "docs/fig4-all.png",
-        "Figure 4: PushAndReach ALL-fa, scratch vs transfer from the shipped Push ALL agent",
+        "Figure 4: PushAndReach ALL-fa, scratch vs transfer from Push ALL (3 seeds)",
         "experiments/fig4-all.json",
     ),
     (
         "fig3-push-long",
         "runs/fig3-push-long",
         "docs/fig3-push-long.png",
-        "Figure 3 at length: FetchPush, six configurations, 3 seeds, 5,000 episodes",
+        "Figure 3 at length: FetchPush, 3 seeds, 5,000 episodes",
         "experiments/fig3-push-long.json",
     ),
     (
@@ -119,7 +119,10 @@ def block(runs: str, png: str, title: str, spec: str) -> list[str] | None:
 
 
 def main() -> None:
+    only = set(sys.argv[1:])  # panel keys to redraw (default: all), e.g. fig4-objgrip
     for key, runs, png, title, spec in FIGURES:
+        if only and key not in only:
+            continue
         lines = block(runs, png, title, spec)
         if lines is None:
             print(f"{key}: no runs under {runs}")
