@@ -21,7 +21,6 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
-from torch import nn
 
 from agent.config import TrainConfig
 from agent.ddpg import (
@@ -91,13 +90,7 @@ class PackedDDPG:
         self._norm_key: tuple | None = None
 
     # -- members <-> stacked ------------------------------------------------------
-    def modules(self) -> dict[str, nn.Module]:
-        return {
-            "actor": self.actor,
-            "critic": self.critic,
-            "actor_target": self.actor_target,
-            "critic_target": self.critic_target,
-        }
+    modules = DDPG.modules  # the same four nets by the same names (it reads only attributes)
 
     def pull_members(self) -> None:
         """Stacked networks <- each member's own (at the start, and after a member loads state)."""
