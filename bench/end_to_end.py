@@ -27,11 +27,12 @@ import json
 import platform
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from agent.config import preset  # noqa: E402
+from agent.config import TrainConfig, preset  # noqa: E402
 from agent.train import Trainer  # noqa: E402
 from app.cli import OVERRIDABLE, field_type  # noqa: E402
 from app.plot import save_png  # noqa: E402
@@ -53,6 +54,49 @@ class Reached(Exception):
     """The target success was reached and confirmed: stop (the checkpoint is already saved)."""
 
 
+def train_to_target(
+    cfg: TrainConfig,
+    run: Path,
+    target: float,
+    minutes: float,
+    on_eval: Callable[[dict], None] | None = None,
+) -> dict | None:
+    """Train until a 24-episode hit at `target` holds on 100 fresh episodes, or `minutes` of wall.
+
+    Returns the confirmed evaluation's metrics line, or None. `on_eval` sees each new
+    evaluation line first (the preset search reports to Optuna there, and may raise to prune).
+    """
+    run.mkdir(parents=True, exist_ok=True)
+    (run / CONFIRM).touch()  # present from the start: "no line" means "no hit confirmed yet"
+    seen = 0
+    hit: dict | None = None
+
+    def stop(t: Trainer, last: dict) -> None:
+        nonlocal seen, hit
+        if not last or last["episodes"] <= seen:
+            return
+        seen = last["episodes"]
+        if on_eval is not None:
+            on_eval(last)
+        if last["test_success"] >= target:
+            ev = t.evaluate(CONFIRM_EPISODES, CONFIRM_SEED_BASE + CONFIRM_EPISODES * t.evals)
+            line = {"episodes": last["episodes"], "wall_s": last["wall_s"], "success": ev["success_rate"]}
+            with open(run / CONFIRM, "a") as f:
+                f.write(json.dumps(line) + "\n")
+            print(f"{run.name}: {last['episodes']} episodes, confirmed {ev['success_rate']:.2f}", flush=True)
+            if ev["success_rate"] >= target:
+                hit = last
+                raise Reached
+        if last["wall_s"] >= minutes * 60:
+            raise Reached
+
+    try:
+        Trainer(cfg, run).run(progress=stop)
+    except Reached:
+        pass
+    return hit
+
+
 def train(preset_name: str, seed: int, episodes: int, target: float, minutes: float, overrides: dict) -> None:
     cfg = preset(
         preset_name, "push", goal="objgrip", relabel="futureactual", seed=seed, episodes=episodes, **overrides
@@ -62,29 +106,7 @@ def train(preset_name: str, seed: int, episodes: int, target: float, minutes: fl
     if (run / "metrics.jsonl").exists():
         print(f"{run}: exists, skipped (delete it to rerun)")
         return
-
-    run.mkdir(parents=True, exist_ok=True)
-    (run / CONFIRM).touch()  # present from the start: "no line" means "no hit confirmed yet"
-    confirmed = 0
-
-    def stop(t: Trainer, last: dict) -> None:
-        nonlocal confirmed
-        if last and last.get("test_success", 0.0) >= target and last["episodes"] > confirmed:
-            confirmed = last["episodes"]
-            ev = t.evaluate(CONFIRM_EPISODES, CONFIRM_SEED_BASE + CONFIRM_EPISODES * t.evals)
-            line = {"episodes": last["episodes"], "wall_s": last["wall_s"], "success": ev["success_rate"]}
-            with open(run / CONFIRM, "a") as f:
-                f.write(json.dumps(line) + "\n")
-            print(f"{run.name}: {last['episodes']} episodes, confirmed {ev['success_rate']:.2f}", flush=True)
-            if ev["success_rate"] >= target:
-                raise Reached
-        if last.get("wall_s", 0.0) >= minutes * 60:
-            raise Reached
-
-    try:
-        Trainer(cfg, run).run(progress=stop)
-    except Reached:
-        pass
+    train_to_target(cfg, run, target, minutes)
     print(f"{run}: done", flush=True)
 
 
