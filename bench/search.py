@@ -112,6 +112,7 @@ def objective(trial: Any, runs: Path, cap_minutes: float, episodes: int) -> floa
     cfg = preset("cpu", seed=seed, episodes=episodes, **FIXED, **params)
     run = runs / f"trial-{trial.number:04d}"
     shutil.rmtree(run, ignore_errors=True)  # a retried trial starts from scratch
+    trial.set_user_attr("seed", seed)
     best = 0.0
     reported = -1
 
@@ -130,7 +131,6 @@ def objective(trial: Any, runs: Path, cap_minutes: float, episodes: int) -> floa
     t0 = time.time()
     hit = train_to_target(cfg, run, TARGET, cap_minutes, on_eval=on_eval)
     hit_minutes = hit["wall_s"] / 60 if hit else None
-    trial.set_user_attr("seed", seed)
     trial.set_user_attr("best_success", best)
     trial.set_user_attr("hit_episodes", hit["episodes"] if hit else None)
     trial.set_user_attr("process_minutes", (time.time() - t0) / 60)
