@@ -34,6 +34,11 @@ ARRANGEMENTS = (
     ("1 thread", 1, False, {}),
     ("2 threads", 2, False, {}),
     ("2 threads, OMP_WAIT_POLICY=PASSIVE", 2, False, {"OMP_WAIT_POLICY": "PASSIVE"}),
+    # libgomp (torch's OpenMP here) spins 300,000 times at a barrier before it sleeps; a
+    # shorter spin covers the gaps between back-to-back kernels alone but yields the core
+    # soon when the other thread has been descheduled.
+    ("2 threads, GOMP_SPINCOUNT=10000", 2, False, {"GOMP_SPINCOUNT": "10000"}),
+    ("2 threads, GOMP_SPINCOUNT=1000", 2, False, {"GOMP_SPINCOUNT": "1000"}),
     ("1 thread + collector thread (--overlap true)", 1, True, {}),
 )
 
@@ -125,17 +130,23 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=60.0)
     p.add_argument("--no-write", action="store_true")
     p.add_argument("--arithmetic-only", action="store_true", help="only the 1-vs-2-thread numbers check")
+    p.add_argument(
+        "--only", action="append", default=[], metavar="LABEL", help="only this arrangement (repeatable)"
+    )
     args = p.parse_args()
     if args.arithmetic_only:
         print("\n".join(thread_arithmetic()))
         return
     rows = {}
-    for label, threads, overlap, env in ARRANGEMENTS:
+    chosen = [a for a in ARRANGEMENTS if not args.only or a[0] in args.only]
+    for label, threads, overlap, env in chosen:
         for busy in (False, True):
             rows[(label, busy)] = train_for(args.seconds, threads, overlap, env, busy)
             print(label, busy, rows[(label, busy)], flush=True)
     lines = [
-        f"`python bench/contention.py --seconds {args.seconds:g}` on {os.cpu_count()} cores "
+        f"`python bench/contention.py --seconds {args.seconds:g}"
+        + "".join(f" --only '{t}'" for t in args.only)
+        + f"` on {os.cpu_count()} cores "
         "(the cpu preset on FetchPush, OBJGRIP-fa, progress.json counters after warm-up):",
         "",
         "| arrangement | competitor | gradient steps/s | transitions/s | vs. alone | vs. best alone |",
