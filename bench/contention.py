@@ -138,6 +138,12 @@ def main() -> None:
         print("\n".join(thread_arithmetic()))
         return
     rows = {}
+    labels = [a[0] for a in ARRANGEMENTS]
+    unknown = [t for t in args.only if t not in labels]
+    if unknown:
+        p.error(f"--only {unknown[0]!r}: no such arrangement; known: {'; '.join(labels)}")
+    if args.only and not args.no_write:
+        p.error("--only measures part of the table: add --no-write (RESULTS keeps the full one)")
     chosen = [a for a in ARRANGEMENTS if not args.only or a[0] in args.only]
     for label, threads, overlap, env in chosen:
         for busy in (False, True):

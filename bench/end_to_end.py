@@ -60,11 +60,14 @@ def train_to_target(
     target: float,
     minutes: float,
     on_eval: Callable[[dict], None] | None = None,
+    confirm_seed_base: int = CONFIRM_SEED_BASE,
 ) -> dict | None:
     """Train until a 24-episode hit at `target` holds on 100 fresh episodes, or `minutes` of wall.
 
-    Returns the confirmed evaluation's metrics line, or None. `on_eval` sees each new
-    evaluation line first (the preset search reports to Optuna there, and may raise to prune).
+    Returns the metrics line of the 24-episode evaluation whose hit the 100 episodes
+    confirmed, or None. `on_eval` sees each new evaluation line first (the preset search
+    reports to Optuna there, and may raise to prune); the search confirms on seeds of its
+    own, so the check of its winner here plays episodes no trial was selected on.
     """
     run.mkdir(parents=True, exist_ok=True)
     (run / CONFIRM).touch()  # present from the start: "no line" means "no hit confirmed yet"
@@ -79,7 +82,7 @@ def train_to_target(
         if on_eval is not None:
             on_eval(last)
         if last["test_success"] >= target:
-            ev = t.evaluate(CONFIRM_EPISODES, CONFIRM_SEED_BASE + CONFIRM_EPISODES * t.evals)
+            ev = t.evaluate(CONFIRM_EPISODES, confirm_seed_base + CONFIRM_EPISODES * t.evals)
             line = {"episodes": last["episodes"], "wall_s": last["wall_s"], "success": ev["success_rate"]}
             with open(run / CONFIRM, "a") as f:
                 f.write(json.dumps(line) + "\n")
