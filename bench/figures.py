@@ -6,7 +6,7 @@
     .venv/bin/protoge sweep experiments/fig4-pushandreach-reduced.json --workers 2
     .venv/bin/protoge sweep experiments/fig4-objgrip.json --workers 1      # 3 seeds, shipped Push source
     .venv/bin/protoge sweep experiments/fig4-all.json --workers 2          # 3 seeds, shipped Push ALL source
-    .venv/bin/protoge sweep experiments/fig3-push-long.json --workers 2    # 18 runs of 5,000 episodes
+    .venv/bin/protoge sweep experiments/fig3-push-long.json --workers 2    # 15 runs; ALL-fa is all-push
     .venv/bin/protoge sweep experiments/all-push.json --workers 2          # ALL after the criteria change
     .venv/bin/protoge sweep experiments/all-pickandplace.json --workers 1
     .venv/bin/python bench/figures.py                 # every panel; or name some: ... figures.py fig4-objgrip
@@ -70,7 +70,7 @@ FIGURES = [
     ),
     (
         "fig3-push-long",
-        "runs/fig3-push-long",
+        ("runs/fig3-push-long", "runs/all-push"),  # ALL-fa's three seeds are all-push.json's runs
         "docs/fig3-push-long.png",
         "Figure 3 at length: FetchPush, 3 seeds, 5,000 episodes",
         "experiments/fig3-push-long.json",
@@ -96,8 +96,8 @@ def fmt(values: list) -> str:
     return ", ".join("-" if v is None else str(v) for v in values)
 
 
-def block(runs: str, png: str, title: str, spec: str) -> list[str] | None:
-    dirs = expand_runs([ROOT / runs])
+def block(runs: str | tuple[str, ...], png: str, title: str, spec: str) -> list[str] | None:
+    dirs = expand_runs([ROOT / r for r in ((runs,) if isinstance(runs, str) else runs)])
     if not dirs:
         return None
     summary = plot(dirs, ROOT / png, title)
