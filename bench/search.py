@@ -132,14 +132,14 @@ def objective(trial: Any, runs: Path, cap_minutes: float, episodes: int) -> floa
             trial.report(-best, m)
         reported = max(reported, minute)
         if line["test_success"] < TARGET and trial.should_prune():  # a hit goes on to its confirmation
-            trial.set_user_attr("best_success", best)
-            trial.set_user_attr("load_at_end", round(os.getloadavg()[0], 2))
             raise optuna.TrialPruned(f"best {best:.2f} by minute {minute}")
 
-    hit = train_to_target(cfg, run, TARGET, cap_minutes, on_eval, SEARCH_CONFIRM_SEED_BASE)
-    trial.set_user_attr("best_success", best)
+    try:
+        hit = train_to_target(cfg, run, TARGET, cap_minutes, on_eval, SEARCH_CONFIRM_SEED_BASE)
+    finally:  # pruned or done, the log says how far it got and under what load
+        trial.set_user_attr("best_success", best)
+        trial.set_user_attr("load_at_end", round(os.getloadavg()[0], 2))
     trial.set_user_attr("hit_episodes", hit["episodes"] if hit else None)
-    trial.set_user_attr("load_at_end", round(os.getloadavg()[0], 2))
     return censored_minutes(hit["wall_s"] / 60 if hit else None, best, cap_minutes)
 
 
@@ -160,16 +160,15 @@ def study(storage_path: Path, budget: dict[str, float] | None, sampler_seed: int
     exists = STUDY in optuna.get_all_study_names(storage)
     if budget is None and not exists:
         raise SystemExit(f"{storage_path}: no study to summarize (run some trials first)")
-    n = len(optuna.load_study(study_name=STUDY, storage=storage).trials) if exists else 0
     s = optuna.create_study(
         storage=storage,
         study_name=STUDY,
         direction="minimize",
         load_if_exists=True,
-        # Seeded per call, so a continued search draws new points rather than the last call's.
-        sampler=optuna.samplers.TPESampler(seed=sampler_seed + n, n_startup_trials=6),
         pruner=optuna.pruners.MedianPruner(n_startup_trials=4, n_warmup_steps=4),
     )
+    # Seeded per call, so a continued search draws new points rather than the last call's.
+    s.sampler = optuna.samplers.TPESampler(seed=sampler_seed + len(s.trials), n_startup_trials=6)
     if budget is not None:
         made = {k: s.user_attrs.get(k) for k in budget}
         if not s.user_attrs:
