@@ -28,42 +28,42 @@ from bench.results import write_block  # noqa: E402
 FIGURES = [
     (
         "fig3",
-        "runs/fig3-push",
+        ("runs/fig3-push",),
         "docs/fig3-push.png",
         "Figure 3 (reduced): FetchPush, cpu preset",
         "experiments/fig3-push-reduced.json",
     ),
     (
         "fig3-pickandplace",
-        "runs/fig3-pickandplace",
+        ("runs/fig3-pickandplace",),
         "docs/fig3-pickandplace.png",
         "Figure 3 (reduced): FetchPickAndPlace, cpu preset",
         "experiments/fig3-pickandplace-reduced.json",
     ),
     (
         "fig3-slide",
-        "runs/fig3-slide",
+        ("runs/fig3-slide",),
         "docs/fig3-slide-reduced.png",
         "Figure 3 (reduced): FetchSlide, cpu preset",
         "experiments/fig3-slide-reduced.json",
     ),
     (
         "fig4",
-        "runs/fig4-pushandreach",
+        ("runs/fig4-pushandreach",),
         "docs/fig4-pushandreach.png",
         "Figure 4 (reduced): PushAndReach, scratch vs transfer from Push",
         "experiments/fig4-pushandreach-reduced.json",
     ),
     (
         "fig4-objgrip",
-        "runs/fig4-objgrip",
+        ("runs/fig4-objgrip",),
         "docs/fig4-objgrip.png",
         "Figure 4: PushAndReach OBJGRIP-fa, scratch vs transfer from Push (3 seeds)",
         "experiments/fig4-objgrip.json",
     ),
     (
         "fig4-all",
-        "runs/fig4-all",
+        ("runs/fig4-all",),
         "docs/fig4-all.png",
         "Figure 4: PushAndReach ALL-fa, scratch vs transfer from Push ALL (3 seeds)",
         "experiments/fig4-all.json",
@@ -77,14 +77,14 @@ FIGURES = [
     ),
     (
         "all-push",
-        "runs/all-push",
+        ("runs/all-push",),
         "docs/all-push.png",
         "ALL (state-goal) after the criteria change: FetchPush, cpu preset",
         "experiments/all-push.json",
     ),
     (
         "all-pickandplace",
-        "runs/all-pickandplace",
+        ("runs/all-pickandplace",),
         "docs/all-pickandplace.png",
         "ALL (state-goal) after the criteria change: FetchPickAndPlace, cpu preset",
         "experiments/all-pickandplace.json",
@@ -96,8 +96,8 @@ def fmt(values: list) -> str:
     return ", ".join("-" if v is None else str(v) for v in values)
 
 
-def block(runs: str | tuple[str, ...], png: str, title: str, spec: str) -> list[str] | None:
-    dirs = expand_runs([ROOT / r for r in ((runs,) if isinstance(runs, str) else runs)])
+def block(runs: tuple[str, ...], png: str, title: str, spec: str) -> list[str] | None:
+    dirs = expand_runs([ROOT / r for r in runs])
     if not dirs:
         return None
     summary = plot(dirs, ROOT / png, title)
@@ -125,7 +125,7 @@ def main() -> None:
             continue
         lines = block(runs, png, title, spec)
         if lines is None:
-            print(f"{key}: no runs under {runs}")
+            print(f"{key}: no runs under {', '.join(runs)}")
             continue
         write_block(key, title, lines, kind="figures")
         print(f"{key}: wrote {png}")
