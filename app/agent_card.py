@@ -43,6 +43,15 @@ def agent_card(name: str, directory: Path, meta: dict[str, Any]) -> AgentCard:
         f"trained {meta.get('episodes', '?')} episodes ({meta.get('env_steps', '?')} env steps), "
         f"width {meta.get('hidden', '?')}, {escape(str(meta.get('amp', 'none')))}",
     ]
+    config = meta.get("config") if isinstance(meta.get("config"), dict) else {}
+    extra = config.get("extra") if isinstance(config.get("extra"), dict) else {}
+    if isinstance(extra.get("init"), str):
+        # A transfer or a continuation: without this row its episode count and curve
+        # read as the whole of its training.
+        rows.append(
+            f"started from {escape(extra['init'])} (weights and normalizers), "
+            "so the episodes and curve here are those after it"
+        )
     try:
         ev = rundir.read_json_object(directory / EVAL)
     except rundir.UnreadableFile as e:
@@ -54,7 +63,6 @@ def agent_card(name: str, directory: Path, meta: dict[str, Any]) -> AgentCard:
         )
     metrics = rundir.read_metrics(directory / rundir.METRICS)
     if metrics:
-        config = meta.get("config") if isinstance(meta.get("config"), dict) else {}
         n = config.get("eval_episodes", "?")
         rows.append(
             f"last {n}-episode test in training: {metrics[-1]['test_success']:.2f} "

@@ -3,12 +3,14 @@
 import json
 import re
 import time
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from app import commands as cmd
+from app.agent_card import agent_card
 from app.belief_layers import MISSED, REACHED
 from app.jobs import JobSpec, safe_child
 from app.markdown import escape
@@ -509,3 +511,12 @@ def test_success_map_marks_reached_and_missed_goals(lab):
         assert s.layers.success_layer is None
     finally:
         s.close()
+
+
+def test_a_transfer_agents_card_says_what_it_started_from():
+    d = Path(__file__).resolve().parents[1] / "checkpoints" / "pushandreach-objgrip-futureactual"
+    meta = json.loads((d / "meta.json").read_text())
+    card = agent_card(d.name, d, meta)
+    assert f"started from {escape('checkpoints/push-objgrip-futureactual')}" in card.markdown
+    meta["config"]["extra"] = {}  # trained from scratch: no such row
+    assert "started from" not in agent_card(d.name, d, meta).markdown
