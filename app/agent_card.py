@@ -26,6 +26,11 @@ class AgentCard:
     success: np.ndarray  # (K,) coarse test success there
 
 
+def _text(d: dict[str, Any], key: str, missing: str = "?") -> str:
+    """A field of a file anyone may have written, inert in markdown whatever its type."""
+    return escape(str(d.get(key, missing)))
+
+
 def agent_card(name: str, directory: Path, meta: dict[str, Any]) -> AgentCard:
     env, space, relabel = (
         str(meta.get("env", "?")),
@@ -40,8 +45,8 @@ def agent_card(name: str, directory: Path, meta: dict[str, Any]) -> AgentCard:
         f"**{escape(name)}**: {escape(env)}, **{escape(label)}**",
         f"goal space {escape(space.upper())}, relabel {escape(relabel)}, "
         f"preset {escape(str(meta.get('preset', '?')))}",
-        f"trained {meta.get('episodes', '?')} episodes ({meta.get('env_steps', '?')} env steps), "
-        f"width {meta.get('hidden', '?')}, {escape(str(meta.get('amp', 'none')))}",
+        f"trained {_text(meta, 'episodes')} episodes ({_text(meta, 'env_steps')} env steps), "
+        f"width {_text(meta, 'hidden')}, {_text(meta, 'amp', 'none')}",
     ]
     config = meta.get("config") if isinstance(meta.get("config"), dict) else {}
     extra = config.get("extra") if isinstance(config.get("extra"), dict) else {}
@@ -58,15 +63,14 @@ def agent_card(name: str, directory: Path, meta: dict[str, Any]) -> AgentCard:
         ev, rows = {}, [*rows, f"eval.json unreadable ({escape(str(e))})"]
     if isinstance(ev.get("success_rate"), int | float):
         rows.append(
-            f"coarse success **{ev['success_rate']:.2f}** on {ev.get('episodes', '?')} episodes "
-            f"of the unmodified env (seed {ev.get('seed', '?')}; `protoge eval`)"
+            f"coarse success **{ev['success_rate']:.2f}** on {_text(ev, 'episodes')} episodes "
+            f"of the unmodified env (seed {_text(ev, 'seed')}; `protoge eval`)"
         )
     metrics = rundir.read_metrics(directory / rundir.METRICS)
     if metrics:
-        n = config.get("eval_episodes", "?")
         rows.append(
-            f"last {n}-episode test in training: {metrics[-1]['test_success']:.2f} "
-            f"at {metrics[-1]['episodes']} episodes"
+            f"last {_text(config, 'eval_episodes')}-episode test in training: "
+            f"{metrics[-1]['test_success']:.2f} at {escape(str(metrics[-1]['episodes']))} episodes"
         )
     episodes = np.array([m["episodes"] for m in metrics], dtype=np.float64)
     success = np.array([m["test_success"] for m in metrics], dtype=np.float64)

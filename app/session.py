@@ -211,7 +211,7 @@ class Session:
         try:
             self.enqueue(build())
         except (ValueError, TypeError) as e:
-            self.show_message(f"**Refused:** {e}")
+            self.show_message(f"**Refused:** {escape(str(e))}")
 
     def _typed_goal(self) -> np.ndarray:
         value = self.goal_vec.value
@@ -237,7 +237,7 @@ class Session:
             o = np.array([finite_number(v, "click", -1e6, 1e6) for v in event.ray_origin])
             d = np.array([finite_number(v, "click", -1e6, 1e6) for v in event.ray_direction])
         except (ValueError, TypeError) as e:
-            self.show_message(f"**Refused:** {e}")
+            self.show_message(f"**Refused:** {escape(str(e))}")
             return
         self.enqueue(cmd.ClickGoal(o, d))
 
@@ -269,11 +269,11 @@ class Session:
         try:
             self._handler_table[type(command)](command)
         except (GoalError, CheckpointError, ValueError) as e:
-            self.show_message(f"**Refused:** {e}")
+            self.show_message(f"**Refused:** {escape(str(e))}")
         except Exception as e:  # keep the tab alive whatever one command does
             if not self.closed.is_set():
                 log.exception("command %s failed", type(command).__name__)
-                self.show_message(f"**Error:** {type(e).__name__}: {e}")
+                self.show_message(f"**Error:** {type(e).__name__}: {escape(str(e))}")
         finally:
             if queued:
                 self.commands.task_done()
@@ -370,7 +370,9 @@ class Session:
         self._forget_rollout()
         space = policy.space
         label = space.label() + ("" if space.name != coarse_space_name(space.env) else " (native)")
-        self.space_md.content = f"Goal space: **{label}**, relabel {policy.meta.get('relabel', '?')}"
+        self.space_md.content = (
+            f"Goal space: **{escape(label)}**, relabel {escape(str(policy.meta.get('relabel', '?')))}"
+        )
         self._show_card(name, policy)
         if self.sim is not None:
             self._show_goal()
@@ -532,7 +534,7 @@ class Session:
         episodes = policy.meta.get("episodes")
         self.jobs_panel.mark(run, episodes if isinstance(episodes, int | float) else None)
         self.show_message(
-            f"Watching **{escape(run)}**: checkpoint at {episodes} episodes, replaying the goal"
+            f"Watching **{escape(run)}**: checkpoint at {escape(str(episodes))} episodes, replaying the goal"
         )
         self._play()
 

@@ -317,7 +317,7 @@ def test_a_corrupt_agent_is_refused_and_the_tab_keeps_working(lab, tiny_checkpoi
         s.wait_idle()
         message = s.message.content
         assert message.startswith("**Refused:** ") and "contents do not match the SHA-256" in message
-        assert escape(str(weights.resolve())) in message or str(weights.resolve()) in message, message
+        assert escape(str(weights.resolve())) in message, message  # file-derived text is inert
         s.enqueue(cmd.LoadAgent("push-objgrip-futureactual"))
         s.enqueue(cmd.RandomGoal())
         s.enqueue(cmd.Play())
@@ -520,3 +520,35 @@ def test_a_transfer_agents_card_says_what_it_started_from():
     assert f"started from {escape('checkpoints/push-objgrip-futureactual')}" in card.markdown
     meta["config"]["extra"] = {}  # trained from scratch: no such row
     assert "started from" not in agent_card(d.name, d, meta).markdown
+
+
+def test_text_from_an_agents_files_reaches_the_page_inert(lab, tiny_checkpoints):
+    """viser renders markdown with raw HTML: a hostile meta.json or eval.json must not become markup."""
+    import shutil
+
+    from agent.checkpoint import resolve_checkpoint
+
+    markup = '<img src=x onerror="alert(1)">'
+    run = lab.runs_dir / "hostile"
+    shutil.copytree(resolve_checkpoint(tiny_checkpoints / "push-objgrip-futureactual"), run / "checkpoint")
+    meta = json.loads((run / "checkpoint" / "meta.json").read_text())
+    meta["relabel"], meta["episodes"], meta["config"]["eval_episodes"] = markup, markup, markup
+    (run / "checkpoint" / "meta.json").write_text(json.dumps(meta))
+    (run / "eval.json").write_text(json.dumps({"success_rate": 1.0, "episodes": markup, "seed": markup}))
+    (run / "metrics.jsonl").write_text(json.dumps({"episodes": 1, "test_success": 0.5}) + "\n")
+    bad_space = lab.runs_dir / markup.replace("/", "") / "checkpoint"
+    shutil.copytree(run / "checkpoint", bad_space)
+    meta["goal_space"] = markup  # refused, and the refusal quotes it
+    (bad_space / "meta.json").write_text(json.dumps(meta))
+    s = session(lab)
+    try:
+        s.enqueue(cmd.LoadAgent("runs/hostile"))
+        s.wait_idle()
+        assert s.agent_name == "runs/hostile", s.message.content
+        s.enqueue(cmd.LoadAgent(f"runs/{markup.replace('/', '')}"))
+        s.wait_idle()
+        assert s.message.content.startswith("**Refused:**")
+        for md in (s.space_md, s.card_md, s.message):
+            assert "<img" not in md.content and "&lt;img" in md.content, md.content
+    finally:
+        s.close()
