@@ -16,8 +16,10 @@ import contextlib
 import hashlib
 import json
 import os
+import re
 import shutil
 import tempfile
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -93,11 +95,25 @@ def write_tensor_dir(directory: Path, tensors: dict[str, np.ndarray], meta: dict
         raise
 
 
-def remove_stale_temps(directory: Path) -> None:
-    """Drop half-written `.NAME.new.*` directories and temp files a crash left behind."""
-    for pattern in (".*.new.*", ".*.tmp.*"):
-        for p in Path(directory).glob(pattern):
-            if p.is_dir():
+#: The random part mkstemp/mkdtemp append: 8 characters from their alphabet.
+_TEMP = re.compile(r"^\.(?P<name>.+)\.(?:new|tmp)\.[a-z0-9_]{8}$")
+
+
+def is_temp_of(filename: str, names: Iterable[str]) -> bool:
+    """Whether `filename` is a temp that the writers above make for one of `names`."""
+    m = _TEMP.match(filename)
+    return m is not None and m.group("name") in set(names)
+
+
+def remove_stale_temps(directory: Path, names: Iterable[str]) -> None:
+    """Drop half-written temps of `names` that a crash left behind, and nothing else.
+
+    Only the names the caller writes: a directory may hold other people's files whose
+    names merely look like temps.
+    """
+    for p in Path(directory).iterdir():
+        if is_temp_of(p.name, names):
+            if p.is_dir() and not p.is_symlink():
                 shutil.rmtree(p, ignore_errors=True)
             else:
                 p.unlink(missing_ok=True)

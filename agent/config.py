@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 from dataclasses import dataclass, field
 from typing import Any
@@ -37,6 +38,20 @@ def relabel_mix(strategy: str) -> RelabelMix:
     if strategy == "futureactual":
         return RelabelMix(future=0.4, actual=0.4)
     raise ValueError(f"unknown relabel strategy {strategy!r}; valid: {', '.join(RELABEL_STRATEGIES)}")
+
+
+def _check_types(cfg: Any) -> None:
+    """Each field holds its default's type (an int where a float goes is fine; no bools as numbers)."""
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        kind = dict if f.default is dataclasses.MISSING else type(f.default)
+        if kind is float:
+            ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+        else:
+            ok = isinstance(value, kind) and (kind is bool or not isinstance(value, bool))
+        if not ok:
+            what = "a finite number" if kind is float else f"of type {kind.__name__}"
+            raise ValueError(f"{f.name} must be {what}, got {value!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -96,6 +111,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         from agent.goals import goal_space
 
+        _check_types(self)  # config.json is a file anyone may have edited: 256.5 must not reach torch
         goal_space(self.env, self.goal)  # raises on unknown env/space names
         relabel_mix(self.relabel)
         if not _DEVICE.match(self.device):

@@ -22,6 +22,7 @@ CHECKPOINT = "checkpoint"
 RESUME = "resume"
 JOB = "job.json"
 LOG = "job.log"
+LOCK = ".train.lock"
 
 #: Terminal statuses the trainer records itself.
 DONE, FAILED, CANCELLED, RUNNING = "done", "failed", "cancelled", "running"

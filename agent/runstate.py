@@ -15,9 +15,12 @@ The trainer, `--init` transfer, `load_policy`, sweeps and the lab all read throu
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import platform
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -136,6 +139,57 @@ def has_resume(run_dir: Path) -> bool:
     return (d / rundir.RESUME).exists() or (d / f"{rundir.RESUME}.old").exists()
 
 
+#: What a trainer itself puts in a run directory (the lab's jobs add their job file and log
+#: before it starts). A fresh run finds only these, or nothing: anything else means `--out`
+#: points at someone's files, which a fresh start would overwrite or clean away.
+OWN = (
+    rundir.CONFIG,
+    rundir.METRICS,
+    rundir.PROGRESS,
+    rundir.CHECKPOINT,
+    rundir.RESUME,
+    f"{rundir.CHECKPOINT}.old",
+    f"{rundir.RESUME}.old",
+    rundir.JOB,
+    rundir.LOG,
+    rundir.LOCK,
+)
+
+
+def check_fresh(run_dir: Path) -> None:
+    """Refuse to start a new run in a directory that holds files this project did not write."""
+    d = Path(run_dir)
+    if not d.is_dir():
+        return
+    foreign = sorted(p.name for p in d.iterdir() if p.name not in OWN and not ckpt.is_temp_of(p.name, OWN))
+    if foreign:
+        shown = ", ".join(foreign[:5]) + (", ..." if len(foreign) > 5 else "")
+        raise ValueError(f"{d} holds files that are not a run's ({shown}): give a new or empty directory")
+
+
+@contextmanager
+def exclusive(run_dir: Path) -> Iterator[None]:
+    """One trainer per run directory at a time.
+
+    Two (a resume started twice, one spec swept from two shells) would interleave their
+    metrics and overwrite each other's checkpoints. An flock, unlike a pid in a file, goes
+    away with its process however it dies, so a killed run never blocks its own resume.
+    """
+    fd = os.open(Path(run_dir) / rundir.LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RunBusy(f"{run_dir}: another process is training this run now") from None
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+class RunBusy(RuntimeError):
+    """The run directory is locked by a live trainer."""
+
+
 def holds_run(run_dir: Path) -> bool:
     """Whether a run (a checkpoint or resume state) already lives here: a new run must not overwrite it."""
     d = Path(run_dir)
@@ -148,8 +202,11 @@ def read_config(run_dir: Path) -> TrainConfig:
     if not file.is_file():
         raise ckpt.CheckpointError(f"{file}: missing; is {run_dir} a run directory?")
     try:
-        return TrainConfig.from_json(json.loads(file.read_text()))
-    except (json.JSONDecodeError, TypeError) as e:
+        d = json.loads(file.read_bytes().decode("utf-8"))
+        if not isinstance(d, dict):
+            raise TypeError(f"a JSON object, not {type(d).__name__}")
+        return TrainConfig.from_json(d)
+    except (ValueError, TypeError, RecursionError) as e:  # bad UTF-8, JSON, fields or values
         raise ckpt.CheckpointError(f"{file}: not a valid config ({e})") from None
 
 

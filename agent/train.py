@@ -219,9 +219,13 @@ class Trainer:
         "running" behind, which readers see through: the recorded pid and start
         time no longer name a live process (`agent.rundir.owner_alive`).
         """
-        cfg = self.cfg
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        ckpt.remove_stale_temps(self.run_dir)
+        with runstate.exclusive(self.run_dir):
+            return self._run(progress)
+
+    def _run(self, progress: Callable[[Trainer, dict], None] | None) -> dict[str, Any]:
+        cfg = self.cfg
+        ckpt.remove_stale_temps(self.run_dir, runstate.OWN)
         if self.episodes == 0:  # a fresh start: drop lines a killed earlier attempt left
             runstate.truncate_metrics(self.run_dir, 0)
         runstate.write_config(self.run_dir, cfg)

@@ -18,6 +18,18 @@ OVERRIDABLE = [
     for f in dataclasses.fields(TrainConfig)
     if f.name not in ("env", "goal", "relabel", "seed", "preset", "episodes", "extra")
 ]
+#: What a new run is when its flag is left out.
+NEW_RUN: dict[str, Any] = {
+    "env": "push",
+    "goal": "objgrip",
+    "relabel": "futureactual",
+    "seed": 0,
+    "preset": "cpu",
+}
+#: What `--resume` may change: where and how fast the run trains, never what it learns
+#: (a changed field would make the continued run neither the old experiment nor a new one,
+#: and shape-bearing ones such as n_envs do not fit the saved state at all).
+RESUME_OVERRIDABLE = ("threads", "device")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -37,6 +49,14 @@ def _bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
+def _positive_int(text: str) -> int:
+    """A success rate over no episodes is NaN, which is not even JSON: refuse it up front."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
 def field_type(f: dataclasses.Field) -> Callable[[str], Any]:
     """How a command-line string becomes a value of the TrainConfig field `f`."""
     kind = type(f.default) if f.default is not dataclasses.MISSING else str
@@ -45,13 +65,16 @@ def field_type(f: dataclasses.Field) -> Callable[[str], Any]:
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train an agent (DDPG + HER) in a run directory")
-    p.add_argument("--env", default="push")
+    # Defaults for a new run live in NEW_RUN: `--resume` must tell a flag given from one left out.
+    p.add_argument("--env", default=None, help=f"env (default {NEW_RUN['env']})")
     p.add_argument(
-        "--goal", default="objgrip", help="training goal space (obj, objgrip, all, obj-0.03, grip)"
+        "--goal",
+        default=None,
+        help=f"training goal space (obj, objgrip, all, obj-0.03, grip; default {NEW_RUN['goal']})",
     )
-    p.add_argument("--relabel", default="futureactual", choices=RELABEL_STRATEGIES)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--preset", default="cpu", choices=PRESETS)
+    p.add_argument("--relabel", default=None, choices=RELABEL_STRATEGIES)
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--preset", default=None, choices=PRESETS)
     p.add_argument("--episodes", type=int, default=None, help="total training episodes")
     p.add_argument(
         "--out", type=Path, default=None, help="run directory (default runs/ENV-GOAL-RELABEL-sSEED)"
@@ -66,7 +89,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 def _train(args: argparse.Namespace) -> int:
     from agent.rundir import run_name
-    from agent.runstate import holds_run, read_config
+    from agent.runstate import check_fresh, holds_run, read_config
     from agent.train import Cancelled, Trainer
 
     if args.resume is not None and args.init is not None:
@@ -75,6 +98,7 @@ def _train(args: argparse.Namespace) -> int:
     overrides = {f.name: getattr(args, f.name) for f in OVERRIDABLE if getattr(args, f.name) is not None}
     if args.resume is not None:
         cfg = read_config(args.resume)
+        _check_resume_flags(args, cfg, overrides)
         changes = dict(overrides)
         if args.episodes is not None:
             changes["episodes"] = args.episodes
@@ -85,12 +109,13 @@ def _train(args: argparse.Namespace) -> int:
         if args.episodes is not None:
             overrides["episodes"] = args.episodes
         extra = {"init": str(args.init)} if args.init else {}
+        named = {k: v if getattr(args, k) is None else getattr(args, k) for k, v in NEW_RUN.items()}
         cfg = preset(
-            args.preset,
-            args.env,
-            goal=args.goal,
-            relabel=args.relabel,
-            seed=args.seed,
+            named["preset"],
+            named["env"],
+            goal=named["goal"],
+            relabel=named["relabel"],
+            seed=named["seed"],
             extra=extra,
             **overrides,
         )
@@ -101,9 +126,15 @@ def _train(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
             return 2
+        check_fresh(run_dir)  # a fresh start overwrites config.json and metrics.jsonl
     trainer = Trainer(cfg, run_dir, init=args.init if args.resume is None else None)
     if args.resume is not None:
         trainer.load_resume()
+        if trainer.episodes > cfg.episodes:
+            raise ValueError(
+                f"{run_dir} has trained {trainer.episodes} episodes already; "
+                f"--episodes {cfg.episodes} would end it before where it is"
+            )
     bar = None
     if not args.no_progress:
         from tqdm import tqdm
@@ -141,6 +172,25 @@ def _train(args: argparse.Namespace) -> int:
             bar.close()
     print(json.dumps({"run_dir": str(run_dir), **last}))
     return 0
+
+
+def _check_resume_flags(args: argparse.Namespace, saved: TrainConfig, overrides: dict[str, Any]) -> None:
+    """`--resume` goes on with the run's own config.json: a flag that would change it is refused."""
+    for name in NEW_RUN:
+        given = getattr(args, name)
+        if given is not None and given != getattr(saved, name):
+            raise ValueError(
+                f"--resume {args.resume} continues a {name} {getattr(saved, name)!r} run; "
+                f"--{name} {given!r} would need a new run (--init {args.resume} starts one from it)"
+            )
+    changed = [k for k, v in overrides.items() if k not in RESUME_OVERRIDABLE and v != getattr(saved, k)]
+    if changed:
+        flags = ", ".join("--" + k.replace("_", "-") for k in changed)
+        may = ", ".join("--" + k for k in ("episodes", *RESUME_OVERRIDABLE))
+        raise ValueError(
+            f"--resume {args.resume} continues the run as its config.json says; {flags} would change "
+            f"what it learns (only {may} may change): start a new run with --init instead"
+        )
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -222,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
     _add_train(sub)
     p = sub.add_parser("eval", help="coarse-space success of a checkpoint on the unmodified env")
     p.add_argument("path", type=Path, help="run directory or checkpoint directory")
-    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--episodes", type=_positive_int, default=100)
     p.add_argument("--seed", type=int, default=123)
     p = sub.add_parser("plot", help="learning curves (coarse test success vs episodes) of run directories")
     p.add_argument("runs", type=Path, nargs="+")
@@ -252,11 +302,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     from agent.checkpoint import CheckpointError
+    from agent.runstate import RunBusy
     from agent.train import TrainingError
 
     try:
         return {"train": _train, "eval": _eval, "plot": _plot, "sweep": _sweep, "lab": _lab}[args.cmd](args)
-    except (CheckpointError, ValueError, TrainingError) as e:
+    except (CheckpointError, ValueError, TrainingError, RunBusy) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except OSError as e:  # disk full, read-only or missing directories

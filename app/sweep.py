@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agent import checkpoint as ckpt
 from agent import rundir, runstate
 from agent.config import TrainConfig
 from app.paths import REPO
@@ -191,6 +192,21 @@ def _group_overrides(group: dict[str, Any], where: str) -> dict[str, Any]:
     return dict(overrides)
 
 
+def _transfer_source(init: str, where: str, earlier: set[Path]) -> str:
+    """An `init` as an absolute path: a run of an earlier group, or a checkpoint that exists now.
+
+    Checked before any run starts, so a typo does not surface hours into the sweep.
+    """
+    path = Path(init).absolute()
+    if path in earlier:
+        return str(path)
+    try:
+        ckpt.resolve_checkpoint(path)
+    except ckpt.CheckpointError as e:
+        raise ValueError(f"{where}: 'init' {init!r} is not a checkpoint ({e})") from None
+    return str(path)
+
+
 def _read_spec(path: Path) -> dict[str, Any]:
     try:
         text = Path(path).read_text()
@@ -231,7 +247,9 @@ def load_spec(path: Path) -> list[list[RunSpec]]:
     raised before any run starts.
     """
     spec = _read_spec(path)
-    out = Path(spec["out"])
+    # Relative paths mean the caller's directory, for this process and for each child,
+    # which runs in REPO (and under Ray wherever its worker starts).
+    out = Path(spec["out"]).absolute()
     groups: list[list[RunSpec]] = []
     seen: set[Path] = set()
     for gi, group in enumerate(spec["groups"]):
@@ -240,6 +258,7 @@ def load_spec(path: Path) -> list[list[RunSpec]]:
             raise ValueError(f"{where} must be an object of axes, got {type(group).__name__}")
         axes, overrides = _group_axes(group, where), _group_overrides(group, where)
         runs = []
+        axes["init"] = [None if v is None else _transfer_source(v, where, seen) for v in axes["init"]]
         for values in itertools.product(*(axes[k] for k in AXES)):
             run = RunSpec(out=out, overrides=dict(overrides), **dict(zip(AXES, values, strict=True)))
             try:

@@ -1,12 +1,15 @@
 """Sweeps: spec expansion, resume-or-skip, and the same tiny grid on local and Ray."""
 
+import itertools
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+import app.sweep
 from agent.labels import paper_label, parse_label
+from agent.rundir import run_name
 from app.plot import load_curves, plot
 from app.sweep import load_spec, run_sweep
 
@@ -59,7 +62,7 @@ def test_spec_expands_to_the_grid(tmp_path):
                 "relabel": "futureactual",
                 "seed": 0,
                 "episodes": 5,
-                "init": "runs/x/push-all-futureactual-s0",
+                "init": str(tmp_path / "o" / "push-all-futureactual-s0"),  # the first group's run
             },
         ],
     }
@@ -149,21 +152,39 @@ def test_paper_labels_map_one_to_one():
 SPECS = sorted((Path(__file__).parent.parent / "experiments").glob("*.json"))
 
 
+def _all_run_dirs() -> set[str]:
+    """Every shipped spec's run directories (each spec's own transfers are checked on load)."""
+    dirs: set[str] = set()
+    for spec in SPECS:
+        text = json.loads(spec.read_text())
+        out = Path(text["out"]).absolute()
+        for g in text["groups"]:
+            for env, goal, relabel, seed in itertools.product(
+                *([g[k]] if not isinstance(g[k], list) else g[k] for k in ("env", "goal", "relabel", "seed"))
+            ):
+                dirs.add(str(out / run_name(env, goal, relabel, seed)))
+    return dirs
+
+
 @pytest.mark.parametrize("spec", SPECS, ids=lambda p: p.name)
-def test_every_shipped_experiment_spec_expands_to_valid_runs(spec):
+def test_every_shipped_experiment_spec_expands_to_valid_runs(spec, monkeypatch):
     # The figure commands in docs/RESULTS.md name these specs; a typo in one would only
     # surface hours into a sweep. load_spec builds (and so validates) every run's config.
+    # A transfer starts from a checkpoint that exists, a run of an earlier group, or a run
+    # of another shipped spec (which a fresh clone has not trained yet).
+    others, real = _all_run_dirs(), app.sweep.ckpt.resolve_checkpoint
+    monkeypatch.setattr(app.sweep.ckpt, "resolve_checkpoint", lambda p: p if str(p) in others else real(p))
     groups = load_spec(spec)
     runs = [r for g in groups for r in g]
     assert runs and len({r.run_dir for r in runs}) == len(runs)
-    # A transfer starts from a run of an earlier group, or of another shipped spec.
-    others = {str(r.run_dir) for other in SPECS if other != spec for g in load_spec(other) for r in g}
-    earlier: set[str] = set()
-    for g in groups:
-        for r in g:
-            if r.init and r.init.startswith("runs/"):
-                assert r.init in earlier | others, f"{r.name} starts from {r.init}, which no spec runs first"
-        earlier |= {str(r.run_dir) for r in g}
+
+
+def test_a_spec_whose_transfer_source_is_missing_fails_on_load(tmp_path):
+    group = {"env": "pushandreach", "goal": "all", "relabel": "futureactual", "seed": 0, "episodes": 5}
+    spec = {"out": str(tmp_path / "o"), "groups": [{**group, "init": str(tmp_path / "nope")}]}
+    (tmp_path / "s.json").write_text(json.dumps(spec))
+    with pytest.raises(ValueError, match=r"group 0.*'init' .*nope.* is not a checkpoint"):
+        load_spec(tmp_path / "s.json")
 
 
 def test_each_seed_band_has_its_own_line_colour():
@@ -184,3 +205,14 @@ def test_each_seed_band_has_its_own_line_colour():
     assert tuple(band.get_facecolor()[0][:3]) == pytest.approx(to_rgb(ax.lines[1].get_color()))
     assert summary["B"]["seeds"] == 2 and summary["A"]["episodes_to_0.5"] == [200]
     plt.close(fig)
+
+
+def test_relative_paths_in_a_spec_mean_the_callers_directory_for_every_child(tmp_path, monkeypatch):
+    # Children run in the repository (and under Ray wherever a worker starts): a relative
+    # path handed on as it is would put their runs somewhere the parent never looks.
+    monkeypatch.chdir(tmp_path)
+    spec = write_spec(tmp_path, Path("rel-out"), seeds=(0,))
+    (run,) = load_spec(spec)[0]
+    assert run.run_dir == tmp_path / "rel-out" / run.name
+    command = run.command()
+    assert command[command.index("--out") + 1] == str(tmp_path / "rel-out" / run.name)

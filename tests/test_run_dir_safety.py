@@ -1,0 +1,138 @@
+"""A run directory is someone's data: a careless flag or a second trainer must not damage it."""
+
+import json
+import shutil
+
+import pytest
+
+from agent import checkpoint as ckpt
+from agent import runstate
+from agent.config import cpu
+from agent.train import Trainer
+from app.cli import main
+
+
+def tiny(episodes=4):
+    return cpu(
+        "reach",
+        goal="grip",
+        n_envs=2,
+        hidden=16,
+        batch_size=32,
+        episodes=episodes,
+        eval_every=2,
+        eval_episodes=1,
+        warmup_transitions=100,
+        threads=1,
+    )
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    run = tmp_path_factory.mktemp("finished") / "run"
+    Trainer(tiny(), run).run()
+    return run
+
+
+@pytest.fixture
+def run(finished, tmp_path):
+    d = tmp_path / "run"
+    shutil.copytree(finished, d)
+    return d
+
+
+def snapshot(d):
+    return {p.relative_to(d): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize(
+    "flags, word",
+    [
+        (["--goal", "obj"], "--goal 'obj' would need a new run"),
+        (["--seed", "3"], "--seed 3 would need a new run"),
+        (["--n-envs", "4"], "--n-envs would change what it learns"),
+        (["--lr-actor", "0.01"], "--lr-actor would change what it learns"),
+        (["--episodes", "2"], "has trained 4 episodes already"),
+    ],
+)
+def test_resume_refuses_a_flag_that_would_change_the_run(run, flags, word, capsys):
+    before = snapshot(run)
+    assert main(["train", "--resume", str(run), "--no-progress", *flags]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and word in err, err
+    assert snapshot(run) == before  # config.json and metrics.jsonl as they were
+
+
+def test_resume_may_change_threads_and_repeat_its_own_flags(run, capsys):
+    argv = [
+        "train",
+        "--resume",
+        str(run),
+        "--no-progress",
+        "--threads",
+        "1",
+        "--env",
+        "reach",
+        "--goal",
+        "grip",
+    ]
+    assert main([*argv, "--episodes", "6"]) == 0, capsys.readouterr().err
+    assert json.loads((run / "progress.json").read_text())["episodes"] == 6
+
+
+def test_a_new_run_refuses_a_directory_of_someone_elses_files(tmp_path, capsys):
+    d = tmp_path / "home"
+    (d / ".thesis.new.draft").mkdir(parents=True)
+    (d / ".thesis.new.draft" / "ch1.tex").write_text("years of work")
+    (d / "metrics.jsonl").write_text('{"episodes": 1, "test_success": 0.5}\n')
+    (d / ".bashrc.tmp.orig").write_text("alias ll='ls -l'")
+    before = snapshot(d)
+    assert main(["train", "--env", "reach", "--goal", "grip", "--episodes", "2", "--out", str(d)]) == 2
+    err = capsys.readouterr().err
+    assert "holds files that are not a run's (.bashrc.tmp.orig, .thesis.new.draft)" in err, err
+    assert snapshot(d) == before
+
+
+def test_only_the_trainers_own_temps_are_cleaned(tmp_path):
+    for name in (
+        ".config.json.tmp.ab_c1234",
+        ".checkpoint.new.zz9_8765",
+        ".bashrc.tmp.orig",
+        ".x.new.abcdefgh",
+    ):
+        (tmp_path / name).mkdir() if "new" in name else (tmp_path / name).write_text("")
+    ckpt.remove_stale_temps(tmp_path, runstate.OWN)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".bashrc.tmp.orig", ".x.new.abcdefgh"]
+
+
+def test_a_second_trainer_on_a_live_run_is_refused_before_it_writes(run):
+    before = snapshot(run)
+    with runstate.exclusive(run):  # the first trainer, still going
+        second = Trainer(tiny(episodes=6), run)
+        second.load_resume()
+        with pytest.raises(runstate.RunBusy, match="another process is training this run"):
+            second.run()
+    assert snapshot(run) == before
+    assert second.run()["episodes"] == 6  # the lock went with its holder
+
+
+def test_a_config_json_with_a_wrong_type_names_the_file(run, capsys):
+    cfg = json.loads((run / "config.json").read_text())
+    for bad, problem in (
+        (256.5, "hidden must be of type int, got 256.5"),
+        (True, "hidden must be of type int, got True"),
+    ):
+        (run / "config.json").write_text(json.dumps({**cfg, "hidden": bad}))
+        assert main(["train", "--resume", str(run), "--no-progress"]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: {run / 'config.json'}: not a valid config") and problem in err, err
+    (run / "config.json").write_bytes(b'{"env": "\xff"}')
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 2
+    assert f"{run / 'config.json'}: not a valid config" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("n", ["0", "-3"])
+def test_eval_over_no_episodes_is_refused(n, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["eval", "checkpoints/push-objgrip-futureactual", "--episodes", n])
+    assert e.value.code == 2 and "must be at least 1" in capsys.readouterr().err
