@@ -15,6 +15,9 @@ from agent.goals import coarse_space_name, goal_space
 from agent.policy import Policy
 from scenes.convert import body_poses
 
+#: Half the goal widget's step (0.01 m): how far a typed value may sit from a fixed axis.
+FIXED_AXIS_SNAP = 0.005
+
 
 class GoalError(ValueError):
     """A goal the env cannot have (outside its goal range, wrong size, not finite)."""
@@ -65,6 +68,10 @@ class Simulator:
             raise GoalError(f"goal needs {self.coarse.dim} numbers, got {g.shape[0]}")
         if not np.all(np.isfinite(g)):
             raise GoalError("goal must be finite numbers")
+        # An axis the env never varies (Push and Slide goals sit at the table's height) is
+        # typed to the widget's two decimals: within half a step it means that height.
+        fixed = (self.high - self.low < 1e-9) & (np.abs(g - self.low) <= FIXED_AXIS_SNAP)
+        g = np.where(fixed, self.low, g)
         tol = 1e-6
         bad = (g < self.low - tol) | (g > self.high + tol)
         if bad.any():

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
+
+from agent.checkpoint import atomic_write_bytes
 
 RESULTS = Path(__file__).resolve().parent.parent / "docs" / "RESULTS.md"
 
@@ -17,9 +18,7 @@ def write_block(key: str, title: str, lines: list[str], path: Path = RESULTS, ki
         text = text[: text.index(begin)] + block + text[text.index(end) + len(end) :]
     else:
         text = text.rstrip("\n") + f"\n\n## {title}\n\n{block}\n"
-    tmp = path.with_suffix(".md.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic_write_bytes(path, text.encode("utf-8"))  # a crash never leaves half of RESULTS.md
     print(f"wrote {path} ({key})")
 
 

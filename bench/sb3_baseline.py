@@ -24,6 +24,7 @@ import argparse
 import contextlib
 import io
 import json
+import os
 import time
 from pathlib import Path
 
@@ -115,7 +116,10 @@ def main() -> None:
         device="cpu",
         verbose=0,
     )
-    (out / "config.json").write_text(json.dumps({"library": "stable-baselines3", **vars(args)}, indent=1))
+    # Its own venv lacks this project's packages, so the temp + rename is spelled out here.
+    tmp = out / ".config.json.tmp"
+    tmp.write_text(json.dumps({"library": "stable-baselines3", **vars(args)}, indent=1))
+    os.replace(tmp, out / "config.json")
     model.learn(total_timesteps=10**8, callback=EvalAndStop(out, args.minutes, args.target))
 
 

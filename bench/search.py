@@ -41,6 +41,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from agent.checkpoint import atomic_write_bytes  # noqa: E402
 from agent.config import preset  # noqa: E402
 from agent.train import TrainingError  # noqa: E402
 from bench.end_to_end import train_to_target  # noqa: E402
@@ -204,7 +205,7 @@ def log_rows(s) -> list[dict[str, Any]]:
 
 def summarize(s) -> None:
     rows = log_rows(s)
-    LOG.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    atomic_write_bytes(LOG, "".join(json.dumps(r) + "\n" for r in rows).encode("utf-8"))
     cap = s.user_attrs["trial_minutes"]
     done = sorted((r for r in rows if r["value"] is not None), key=lambda r: r["value"])
     table = [

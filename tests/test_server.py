@@ -63,6 +63,15 @@ def test_set_goal_roll_out_and_refuse_bad_goals(lab):
         s.wait_idle()
         assert "Refused" in s.message.content and "outside" in s.message.content
         np.testing.assert_allclose(s.sim.goal, [1.3, 0.75, s.sim.low[2]])  # the old goal stays
+        # Push's z is the table's 0.4249: the widget's two decimals (0.42) mean it, 0.44 does not.
+        s.enqueue(cmd.SetGoal(np.array([1.35, 0.75, round(s.sim.low[2], 2)])))
+        s.wait_idle()
+        assert s.sim.goal[2] == s.sim.low[2] and s.sim.goal[0] == 1.35, s.message.content
+        s.enqueue(cmd.SetGoal(np.array([1.3, 0.75, 0.44])))
+        s.wait_idle()
+        assert "Refused" in s.message.content and "goal z=0.440 is outside" in s.message.content
+        s.enqueue(cmd.SetGoal(np.array([1.3, 0.75, s.sim.low[2]])))
+        s.wait_idle()
         s.enqueue(cmd.SetSpeed(4.0))
         s.enqueue(cmd.Play())
         s.wait_idle()
