@@ -206,6 +206,8 @@ def load_module(prefix: str, module: torch.nn.Module, tensors: dict[str, np.ndar
             raise CheckpointError(
                 f"{source}: {prefix}.{k} has shape {tuple(got[k].shape)}, the network needs {tuple(v.shape)}"
             )
+        if not np.issubdtype(got[k].dtype, np.floating):  # int or bool weights would load as casts
+            raise CheckpointError(f"{source}: {prefix}.{k} is {got[k].dtype}, not floating point")
     module.load_state_dict({k: torch.from_numpy(np.array(got[k])) for k in expected})
 
 

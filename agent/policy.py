@@ -83,6 +83,10 @@ class Policy:
             return np.log(np.maximum(x, 0.0)) / np.log(self.gamma)
 
 
+#: The tensor name prefixes of a policy checkpoint (`DDPG.policy_state()` and the normalizers).
+POLICY_TENSORS = ("actor.", "critic.", "obs_norm.", "goal_norm.")
+
+
 def load_policy(path: str | Path) -> Policy:
     """Load a policy from a run directory or a checkpoint directory (safetensors + JSON)."""
     tensors, meta, directory = runstate.read_policy(Path(path))
@@ -102,6 +106,9 @@ def load_policy(path: str | Path) -> Policy:
         raise ckpt.CheckpointError(
             f"{where}: dimensions ({obs_dim}, {goal_dim}) do not fit {space.env}/{space.name}"
         )
+    stray = sorted(k for k in tensors if not k.startswith(POLICY_TENSORS))
+    if stray:  # not a policy checkpoint, or one written by something else: say so, not guess
+        raise ckpt.CheckpointError(f"{where}: {ckpt.WEIGHTS} holds {stray[0]}, which a policy does not use")
     _check_shapes(Actor, "actor", tensors, obs_dim + goal_dim, act_dim, hidden, layers, where)
     actor = Actor(obs_dim + goal_dim, act_dim, hidden, layers)
     ckpt.load_module("actor", actor, tensors, str(directory))

@@ -5,9 +5,11 @@ import shutil
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 import agent.policy
+from agent import checkpoint as ckpt
 from app.cli import main
 from tests.conftest import REPO
 
@@ -55,6 +57,20 @@ def checkpoint(tmp_path, **meta_changes):
     shutil.copytree(SHIPPED, d)
     meta = json.loads((d / "meta.json").read_text())
     (d / "meta.json").write_text(json.dumps({**meta, **meta_changes}))
+    return d
+
+
+def int_of(tensors):
+    return tensors["actor.net.0.weight"].astype(np.int64)
+
+
+def retensored(tmp_path, change):
+    """A copy of the shipped checkpoint whose tensors `change` edits, re-hashed as a writer would."""
+    d = tmp_path / "ckpt"
+    shutil.copytree(SHIPPED, d)
+    tensors, meta = ckpt.read_tensor_dir(d)
+    change(tensors)
+    ckpt.write_tensor_dir(d, tensors, meta)
     return d
 
 
@@ -189,6 +205,21 @@ CASES = {
         lambda t: ["eval", str(checkpoint(t, act_dim=7))],
         "ckpt/meta.json",
         "act_dim=7 need actor.net.9.weight of shape (7, 256), weights.safetensors holds (4, 256)",
+    ),
+    "eval-stray-tensor": (
+        lambda t: ["eval", str(retensored(t, lambda x: x.update({"extra.w": np.zeros(2, np.float32)})))],
+        "ckpt/meta.json",
+        "weights.safetensors holds extra.w, which a policy does not use",
+    ),
+    "eval-integer-weights": (
+        lambda t: ["eval", str(retensored(t, lambda x: x.update({"actor.net.0.weight": int_of(x)})))],
+        "ckpt",
+        "actor.net.0.weight is int64, not floating point",
+    ),
+    "eval-fractional-normalizer-count": (
+        lambda t: ["eval", str(retensored(t, lambda x: x.update({"obs_norm.count": np.array([1e-300])})))],
+        "ckpt",
+        "normalizer count must be a whole number of samples, got 1e-300",
     ),
     # protoge train
     "train-unknown-device": (

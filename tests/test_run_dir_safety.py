@@ -136,3 +136,10 @@ def test_eval_over_no_episodes_is_refused(n, capsys):
     with pytest.raises(SystemExit) as e:
         main(["eval", "checkpoints/push-objgrip-futureactual", "--episodes", n])
     assert e.value.code == 2 and "must be at least 1" in capsys.readouterr().err
+
+
+def test_the_policy_loader_knows_every_part_the_learner_saves():
+    from agent.ddpg import DDPG
+    from agent.policy import POLICY_TENSORS
+
+    assert POLICY_TENSORS == tuple(f"{p}." for p in (*DDPG.POLICY_PARTS, *DDPG.NORMALIZERS))
