@@ -62,12 +62,15 @@ class AccessPolicy:
 
     def check(self, request: Request) -> Response | None:
         """None lets the request through; otherwise the refusal to send."""
-        host = request.headers.get("Host", "")
+        hosts, origins = request.headers.get_all("Host"), request.headers.get_all("Origin")
+        if len(hosts) > 1 or len(origins) > 1:  # no browser sends two; a proxy trick might
+            return _refuse(http.HTTPStatus.BAD_REQUEST, "more than one Host or Origin header")
+        host = hosts[0] if hosts else ""
         if self.loopback and _hostname(host) not in LOOPBACK_HOSTS:
             return _refuse(http.HTTPStatus.FORBIDDEN, f"Host {host!r} is not this lab's (loopback only)")
         upgrade = {v.strip().lower() for h in request.headers.get_all("Upgrade") for v in h.split(",")}
         if "websocket" in upgrade:  # websockets accepts a list here; so must the check
-            origin = request.headers.get("Origin")
+            origin = origins[0] if origins else None
             if origin not in (f"http://{host}", f"https://{host}"):
                 return _refuse(http.HTTPStatus.FORBIDDEN, f"websocket from origin {origin!r} refused")
             if not self._has_cookie(request):
@@ -111,11 +114,14 @@ class AccessPolicy:
         return False
 
 
-def _hostname(host_header: str) -> str:
-    host = host_header.strip().lower()
-    if host.startswith("["):  # [::1]:8080
-        return host[1 : host.find("]")] if "]" in host else host
-    return host.rsplit(":", 1)[0] if host.count(":") == 1 else host
+#: A Host header as browsers send it: a name or IPv4 address, or a bracketed IPv6 one, and
+#: an optional port. Anything else ("127.0.0.1:80@evil.com") names no host of ours.
+_HOST = re.compile(r"^(?:\[(?P<v6>[0-9a-f:.]+)\]|(?P<name>[a-z0-9.-]+))(?::\d{1,5})?$")
+
+
+def _hostname(host_header: str) -> str | None:
+    m = _HOST.match(host_header.strip().lower())
+    return None if m is None else m.group("v6") or m.group("name")
 
 
 def _refuse(status: http.HTTPStatus, why: str) -> Response:

@@ -166,3 +166,45 @@ def test_a_read_only_lab_offers_no_launch_or_cancel(tmp_path, tiny_checkpoints):
         s.close()
     finally:
         lab.stop()
+
+
+@pytest.mark.parametrize(
+    "host, ours",
+    [
+        ("127.0.0.1:8150", True),
+        ("localhost", True),
+        ("[::1]:8150", True),
+        ("127.0.0.1:8150@evil.example", False),
+        ("[::1]evil.example", False),
+        ("localhost.", False),
+        ("127.0.0.1 :8150", False),
+        ("", False),
+    ],
+)
+def test_only_a_well_formed_loopback_host_is_ours(host, ours):
+    from websockets.datastructures import Headers
+    from websockets.http11 import Request
+
+    from app.access import AccessPolicy
+
+    headers = Headers()
+    headers["Host"] = host
+    refusal = AccessPolicy(token=TOKEN, loopback=True, port=8150).check(Request("/", headers))
+    assert refusal is not None  # no token in either case; what differs is the reason
+    assert (b"is not this lab's" not in refusal.body) == ours, refusal.body
+
+
+def test_two_host_or_origin_headers_are_a_bad_request_not_a_crash():
+    from websockets.datastructures import Headers
+    from websockets.http11 import Request
+
+    from app.access import AccessPolicy
+
+    for doubled in ("Host", "Origin"):
+        headers = Headers()
+        headers["Host"] = "127.0.0.1:8150"
+        headers["Upgrade"] = "websocket"
+        headers["Origin"] = "http://127.0.0.1:8150"
+        headers[doubled] = headers[doubled]  # Headers appends: now two of them
+        refusal = AccessPolicy(token=TOKEN, loopback=True, port=8150).check(Request("/", headers))
+        assert refusal is not None and refusal.status_code == 400, doubled
