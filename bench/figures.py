@@ -4,8 +4,8 @@
     .venv/bin/protoge sweep experiments/fig3-pickandplace-reduced.json --workers 2
     .venv/bin/protoge sweep experiments/fig3-slide-reduced.json --workers 2
     .venv/bin/protoge sweep experiments/fig4-pushandreach-reduced.json --workers 2
-    .venv/bin/protoge sweep experiments/fig4-objgrip.json --workers 1      # 3 seeds, shipped Push source
-    .venv/bin/protoge sweep experiments/fig4-all.json --workers 2          # 3 seeds, shipped Push ALL source
+    .venv/bin/protoge sweep experiments/fig4-objgrip.json --workers 1      # 5 seeds, shipped Push source
+    .venv/bin/protoge sweep experiments/fig4-all.json --workers 2          # 5 seeds, shipped Push ALL source
     .venv/bin/protoge sweep experiments/fig3-push-long.json --workers 2    # 15 runs; ALL-fa is all-push
     .venv/bin/protoge sweep experiments/all-push.json --workers 2          # ALL after the criteria change
     .venv/bin/protoge sweep experiments/all-pickandplace.json --workers 1
@@ -58,14 +58,14 @@ FIGURES = [
         "fig4-objgrip",
         ("runs/fig4-objgrip",),
         "docs/fig4-objgrip.png",
-        "Figure 4: PushAndReach OBJGRIP-fa, scratch vs transfer from Push (3 seeds)",
+        "Figure 4: PushAndReach OBJGRIP-fa, scratch vs transfer from Push (5 seeds)",
         "experiments/fig4-objgrip.json",
     ),
     (
         "fig4-all",
         ("runs/fig4-all",),
         "docs/fig4-all.png",
-        "Figure 4: PushAndReach ALL-fa, scratch vs transfer from Push ALL (3 seeds)",
+        "Figure 4: PushAndReach ALL-fa, scratch vs transfer from Push ALL (5 seeds)",
         "experiments/fig4-all.json",
     ),
     (
