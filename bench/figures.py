@@ -7,6 +7,7 @@
     .venv/bin/protoge sweep experiments/fig4-objgrip.json --workers 1      # 5 seeds, shipped Push source
     .venv/bin/protoge sweep experiments/fig4-all.json --workers 2          # 5 seeds, shipped Push ALL source
     .venv/bin/protoge sweep experiments/fig3-push-long.json --workers 2    # 15 runs; ALL-fa is all-push
+    .venv/bin/protoge sweep experiments/fig3-slide-long.json --workers 2   # 16 runs, fa seeds first
     .venv/bin/protoge sweep experiments/all-push.json --workers 2          # ALL after the criteria change
     .venv/bin/protoge sweep experiments/all-pickandplace.json --workers 1
     .venv/bin/python bench/figures.py                 # every panel; or name some: ... figures.py fig4-objgrip
@@ -74,6 +75,13 @@ FIGURES = [
         "docs/fig3-push-long.png",
         "Figure 3 at length: FetchPush, 3 seeds, 5,000 episodes",
         "experiments/fig3-push-long.json",
+    ),
+    (
+        "fig3-slide-long",
+        ("runs/fig3-slide-long",),
+        "docs/fig3-slide-long.png",
+        "Figure 3 at length: FetchSlide, OBJ-0.03 vs OBJ-0.05 (fa: 5 seeds, f: 3), 4,000 episodes",
+        "experiments/fig3-slide-long.json",
     ),
     (
         "all-push",
