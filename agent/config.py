@@ -40,18 +40,39 @@ def relabel_mix(strategy: str) -> RelabelMix:
     raise ValueError(f"unknown relabel strategy {strategy!r}; valid: {', '.join(RELABEL_STRATEGIES)}")
 
 
+#: How an error names each field type (a config.json or a sweep spec is written by people).
+_TYPE_NAMES = {
+    bool: "true or false",
+    int: "an integer",
+    float: "a finite number",
+    str: "a string",
+    dict: "an object",
+}
+
+
+def type_need(f: dataclasses.Field, value: Any) -> str | None:
+    """None when `value` suits field `f` (its default's type), else what it must be.
+
+    An int is a fine float; a bool is no number, although Python counts it as an int.
+    """
+    kind = dict if f.default is dataclasses.MISSING else type(f.default)
+    if kind is bool:
+        ok = isinstance(value, bool)
+    elif isinstance(value, bool):
+        ok = False
+    elif kind is float:
+        ok = isinstance(value, int | float) and math.isfinite(value)
+    else:
+        ok = isinstance(value, kind)
+    return None if ok else _TYPE_NAMES.get(kind, f"a {kind.__name__}")
+
+
 def _check_types(cfg: Any) -> None:
-    """Each field holds its default's type (an int where a float goes is fine; no bools as numbers)."""
+    """config.json is a file anyone may have edited: a width of 256.5 must not reach torch."""
     for f in dataclasses.fields(cfg):
-        value = getattr(cfg, f.name)
-        kind = dict if f.default is dataclasses.MISSING else type(f.default)
-        if kind is float:
-            ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
-        else:
-            ok = isinstance(value, kind) and (kind is bool or not isinstance(value, bool))
-        if not ok:
-            what = "a finite number" if kind is float else f"of type {kind.__name__}"
-            raise ValueError(f"{f.name} must be {what}, got {value!r}")
+        need = type_need(f, getattr(cfg, f.name))
+        if need:
+            raise ValueError(f"{f.name} must be {need}, got {getattr(cfg, f.name)!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -111,7 +132,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         from agent.goals import goal_space
 
-        _check_types(self)  # config.json is a file anyone may have edited: 256.5 must not reach torch
+        _check_types(self)
         goal_space(self.env, self.goal)  # raises on unknown env/space names
         relabel_mix(self.relabel)
         if not _DEVICE.match(self.device):

@@ -103,6 +103,15 @@ def read_resume(run_dir: Path) -> tuple[dict[str, np.ndarray], dict[str, np.ndar
     return learner, replay, counters, str(source)
 
 
+def resume_episodes(run_dir: Path) -> int | None:
+    """The episode count of the run's saved resume state, or None when it has none (metadata only)."""
+    if not has_resume(run_dir):
+        return None
+    meta = ckpt.read_meta(ckpt.resolve_checkpoint(Path(run_dir) / rundir.RESUME))
+    episodes = meta.get("counters", {}).get("episodes") if isinstance(meta.get("counters"), dict) else None
+    return episodes if isinstance(episodes, int) else None
+
+
 def read_policy(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any], Path]:
     """(tensors, meta, directory) of a checkpoint, from a run dir, a checkpoint dir or a file in one."""
     directory = ckpt.resolve_checkpoint(Path(path))
@@ -175,7 +184,8 @@ def exclusive(run_dir: Path) -> Iterator[None]:
     metrics and overwrite each other's checkpoints. An flock, unlike a pid in a file, goes
     away with its process however it dies, so a killed run never blocks its own resume.
     """
-    fd = os.open(Path(run_dir) / rundir.LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    # O_NOFOLLOW: a planted symlink must not make the lock create or open a file elsewhere.
+    fd = os.open(Path(run_dir) / rundir.LOCK, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

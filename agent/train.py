@@ -93,6 +93,7 @@ class Trainer:
         self.act_dim = int(self.envs[0].env.action_space.shape[0])
         self.collect_rng = np.random.default_rng([cfg.seed, 1])  # the collector thread's (overlap)
         self.episodes = 0
+        self.resumed_at: int | None = None  # the saved state's episodes this trainer goes on from
         self.env_steps = 0
         self.wall = 0.0
         self.update_credit = 0.0
@@ -225,9 +226,18 @@ class Trainer:
 
     def _run(self, progress: Callable[[Trainer, dict], None] | None) -> dict[str, Any]:
         cfg = self.cfg
+        # Checked again under the lock: a trainer that held it while this one loaded may
+        # have saved past the state loaded here, and going on would undo its work.
+        on_disk = runstate.resume_episodes(self.run_dir)
+        if on_disk != self.resumed_at:
+            loaded = "a new run" if self.resumed_at is None else f"resumed at {self.resumed_at} episodes"
+            raise runstate.RunBusy(
+                f"{self.run_dir}: its saved state is at {on_disk} episodes, and this trainer is "
+                f"{loaded}: another trainer saved here meanwhile, or a new run would overwrite one"
+            )
         ckpt.remove_stale_temps(self.run_dir, runstate.OWN)
-        if self.episodes == 0:  # a fresh start: drop lines a killed earlier attempt left
-            runstate.truncate_metrics(self.run_dir, 0)
+        # Lines a killed attempt wrote after the state this run starts from (all, when fresh).
+        runstate.truncate_metrics(self.run_dir, self.episodes)
         runstate.write_config(self.run_dir, cfg)
         last: dict[str, Any] = {}
         acc: list[dict[str, torch.Tensor]] = []
@@ -357,4 +367,4 @@ class Trainer:
         self.agent.load_state(learner, source, updates=counters["updates"])
         self.buffer.load_state(replay)
         self.load_counters(counters)
-        runstate.truncate_metrics(self.run_dir, self.episodes)
+        self.resumed_at = self.episodes

@@ -72,9 +72,11 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         default=None,
         help=f"training goal space (obj, objgrip, all, obj-0.03, grip; default {NEW_RUN['goal']})",
     )
-    p.add_argument("--relabel", default=None, choices=RELABEL_STRATEGIES)
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--preset", default=None, choices=PRESETS)
+    p.add_argument(
+        "--relabel", default=None, choices=RELABEL_STRATEGIES, help=f"default {NEW_RUN['relabel']}"
+    )
+    p.add_argument("--seed", type=int, default=None, help=f"default {NEW_RUN['seed']}")
+    p.add_argument("--preset", default=None, choices=PRESETS, help=f"default {NEW_RUN['preset']}")
     p.add_argument("--episodes", type=int, default=None, help="total training episodes")
     p.add_argument(
         "--out", type=Path, default=None, help="run directory (default runs/ENV-GOAL-RELABEL-sSEED)"
@@ -130,10 +132,12 @@ def _train(args: argparse.Namespace) -> int:
     trainer = Trainer(cfg, run_dir, init=args.init if args.resume is None else None)
     if args.resume is not None:
         trainer.load_resume()
-        if trainer.episodes > cfg.episodes:
+        # A run ends on a whole batch of n_envs episodes, so it may stand a little past its
+        # budget (1,504 of 1,500): only a budget a whole batch short of it is a mistake.
+        if args.episodes is not None and trainer.episodes >= args.episodes + cfg.n_envs:
             raise ValueError(
                 f"{run_dir} has trained {trainer.episodes} episodes already; "
-                f"--episodes {cfg.episodes} would end it before where it is"
+                f"--episodes {args.episodes} would end it before where it is"
             )
     bar = None
     if not args.no_progress:

@@ -34,7 +34,7 @@ from app.markdown import escape
 from app.playback import FPS, SPEED_RANGE, Playback
 from app.recording import Recorded, record
 from app.scene_cache import SceneCache
-from app.simulator import GoalError, Rollout, Simulator
+from app.simulator import GOAL_STEP, GoalError, Rollout, Simulator
 from app.widgets import finite_number, on_user_update, whole_number
 from scenes.markers import GoalMarkers, GoalRegion
 from scenes.viser_scene import MujocoScene
@@ -139,7 +139,7 @@ class Session:
             )
         with gui.add_folder("Goal"):
             self.message = gui.add_markdown("Click on the table to set a goal.")
-            self.goal_vec = gui.add_vector3("Goal (x, y, z)", initial_value=(1.3, 0.75, 0.42), step=0.01)
+            self.goal_vec = gui.add_vector3("Goal (x, y, z)", initial_value=(1.3, 0.75, 0.42), step=GOAL_STEP)
             self.height = gui.add_slider(
                 "Height (PickAndPlace)", min=0.0, max=0.45, step=0.01, initial_value=0.0, visible=False
             )

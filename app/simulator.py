@@ -15,8 +15,9 @@ from agent.goals import coarse_space_name, goal_space
 from agent.policy import Policy
 from scenes.convert import body_poses
 
-#: Half the goal widget's step (0.01 m): how far a typed value may sit from a fixed axis.
-FIXED_AXIS_SNAP = 0.005
+#: The goal widget's step (m), and how far a typed value may sit from an axis the env fixes.
+GOAL_STEP = 0.01
+FIXED_AXIS_SNAP = GOAL_STEP / 2
 
 
 class GoalError(ValueError):

@@ -21,7 +21,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
-import math
 import os
 import subprocess
 from concurrent.futures import ThreadPoolExecutor
@@ -31,7 +30,7 @@ from typing import Any
 
 from agent import checkpoint as ckpt
 from agent import rundir, runstate
-from agent.config import TrainConfig
+from agent.config import TrainConfig, type_need
 from app.paths import REPO
 from app.train_process import resume_command, train_command, train_config
 
@@ -139,16 +138,7 @@ def _axis_value_ok(key: str, v: Any) -> bool:
 
 def _override_ok(name: str, v: Any) -> str | None:
     """None when `v` suits TrainConfig field `name`, else what it must be."""
-    kind = type(OVERRIDES[name].default)
-    if kind is bool:
-        return None if isinstance(v, bool) else "true or false"
-    if isinstance(v, bool):
-        return f"a {kind.__name__}"
-    if kind is int:
-        return None if isinstance(v, int) else "an integer"
-    if kind is float:
-        return None if isinstance(v, int | float) and math.isfinite(v) else "a finite number"
-    return None if isinstance(v, kind) else f"a {kind.__name__}"
+    return type_need(OVERRIDES[name], v)
 
 
 def _group_axes(group: dict[str, Any], where: str) -> dict[str, list[Any]]:
@@ -192,19 +182,21 @@ def _group_overrides(group: dict[str, Any], where: str) -> dict[str, Any]:
     return dict(overrides)
 
 
-def _transfer_source(init: str, where: str, earlier: set[Path]) -> str:
-    """An `init` as an absolute path: a run of an earlier group, or a checkpoint that exists now.
+def _transfer_source(init: str, earlier: set[Path]) -> str:
+    """A new run's `init`, checked before any run starts so a typo does not surface hours in.
 
-    Checked before any run starts, so a typo does not surface hours into the sweep.
+    It must be a run of an earlier group or a checkpoint that exists now. It comes back
+    relative to REPO, the children's directory, when it lies under it (else absolute), so
+    the child finds it wherever the sweep was started, and its config.json then names
+    `checkpoints/...` rather than one machine's absolute path.
     """
     path = Path(init).absolute()
-    if path in earlier:
-        return str(path)
-    try:
-        ckpt.resolve_checkpoint(path)
-    except ckpt.CheckpointError as e:
-        raise ValueError(f"{where}: 'init' {init!r} is not a checkpoint ({e})") from None
-    return str(path)
+    if path not in earlier:
+        try:
+            ckpt.resolve_checkpoint(path)
+        except ckpt.CheckpointError as e:
+            raise ValueError(f"'init' {init!r} is not a checkpoint ({e})") from None
+    return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path)
 
 
 def _read_spec(path: Path) -> dict[str, Any]:
@@ -258,10 +250,11 @@ def load_spec(path: Path) -> list[list[RunSpec]]:
             raise ValueError(f"{where} must be an object of axes, got {type(group).__name__}")
         axes, overrides = _group_axes(group, where), _group_overrides(group, where)
         runs = []
-        axes["init"] = [None if v is None else _transfer_source(v, where, seen) for v in axes["init"]]
         for values in itertools.product(*(axes[k] for k in AXES)):
             run = RunSpec(out=out, overrides=dict(overrides), **dict(zip(AXES, values, strict=True)))
             try:
+                if run.init is not None and not runstate.has_resume(run.run_dir):  # only a new run reads it
+                    run = dataclasses.replace(run, init=_transfer_source(run.init, seen))
                 run.config()
                 run.check_resumable()
             except ValueError as e:

@@ -4,7 +4,7 @@
     .venv/bin/protoge sweep experiments/fig3-pickandplace-reduced.json --workers 2
     .venv/bin/protoge sweep experiments/fig3-slide-reduced.json --workers 2
     .venv/bin/protoge sweep experiments/fig4-pushandreach-reduced.json --workers 2
-    .venv/bin/protoge sweep experiments/fig4-objgrip.json --workers 1      # 5 seeds, shipped Push source
+    .venv/bin/protoge sweep experiments/fig4-objgrip.json --workers 2      # 5 seeds, shipped Push source
     .venv/bin/protoge sweep experiments/fig4-all.json --workers 2          # 5 seeds, shipped Push ALL source
     .venv/bin/protoge sweep experiments/fig3-push-long.json --workers 2    # 15 runs; ALL-fa is all-push
     .venv/bin/protoge sweep experiments/fig3-slide-long.json --workers 2   # 16 runs, fa seeds first

@@ -106,21 +106,43 @@ def test_only_the_trainers_own_temps_are_cleaned(tmp_path):
 
 
 def test_a_second_trainer_on_a_live_run_is_refused_before_it_writes(run):
-    before = snapshot(run)
-    with runstate.exclusive(run):  # the first trainer, still going
-        second = Trainer(tiny(episodes=6), run)
-        second.load_resume()
+    with runstate.exclusive(run):  # the first trainer, still going: it has just logged an evaluation
+        with open(run / "metrics.jsonl", "a") as f:
+            f.write(json.dumps({"episodes": 6, "test_success": 1.0}) + "\n")
+        before = snapshot(run)
+        second = Trainer(tiny(episodes=8), run)
+        second.load_resume()  # reading is fine; it must not trim the live run's metrics
         with pytest.raises(runstate.RunBusy, match="another process is training this run"):
             second.run()
+        assert snapshot(run) == before
+
+
+def test_a_trainer_whose_state_went_stale_while_it_waited_is_refused(run):
+    late = Trainer(tiny(episodes=8), run)
+    late.load_resume()  # at 4 episodes
+    other = Trainer(tiny(episodes=6), run)
+    other.load_resume()
+    other.run()  # saved at 6 in the meantime
+    before = snapshot(run)
+    with pytest.raises(runstate.RunBusy, match="state is at 6 episodes, and this trainer is resumed at 4"):
+        late.run()
     assert snapshot(run) == before
-    assert second.run()["episodes"] == 6  # the lock went with its holder
+    with pytest.raises(runstate.RunBusy, match="a new run would overwrite one"):
+        Trainer(tiny(episodes=8), run).run()  # fresh, over a run that has a resume state
+
+
+def test_a_run_a_little_past_its_budget_resumes_as_done(tmp_path, capsys):
+    run = tmp_path / "over"
+    Trainer(tiny(episodes=3), run).run()  # 2 envs: it stops at 4, past its 3
+    assert main(["train", "--resume", str(run), "--no-progress"]) == 0, capsys.readouterr().err
+    assert json.loads((run / "progress.json").read_text())["episodes"] == 4
 
 
 def test_a_config_json_with_a_wrong_type_names_the_file(run, capsys):
     cfg = json.loads((run / "config.json").read_text())
     for bad, problem in (
-        (256.5, "hidden must be of type int, got 256.5"),
-        (True, "hidden must be of type int, got True"),
+        (256.5, "hidden must be an integer, got 256.5"),
+        (True, "hidden must be an integer, got True"),
     ):
         (run / "config.json").write_text(json.dumps({**cfg, "hidden": bad}))
         assert main(["train", "--resume", str(run), "--no-progress"]) == 2

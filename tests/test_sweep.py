@@ -1,6 +1,5 @@
 """Sweeps: spec expansion, resume-or-skip, and the same tiny grid on local and Ray."""
 
-import itertools
 import json
 from pathlib import Path
 
@@ -9,9 +8,9 @@ import pytest
 
 import app.sweep
 from agent.labels import paper_label, parse_label
-from agent.rundir import run_name
 from app.plot import load_curves, plot
 from app.sweep import load_spec, run_sweep
+from tests.conftest import REPO
 
 TINY = {
     "eval_every": 2,
@@ -152,31 +151,21 @@ def test_paper_labels_map_one_to_one():
 SPECS = sorted((Path(__file__).parent.parent / "experiments").glob("*.json"))
 
 
-def _all_run_dirs() -> set[str]:
-    """Every shipped spec's run directories (each spec's own transfers are checked on load)."""
-    dirs: set[str] = set()
-    for spec in SPECS:
-        text = json.loads(spec.read_text())
-        out = Path(text["out"]).absolute()
-        for g in text["groups"]:
-            for env, goal, relabel, seed in itertools.product(
-                *([g[k]] if not isinstance(g[k], list) else g[k] for k in ("env", "goal", "relabel", "seed"))
-            ):
-                dirs.add(str(out / run_name(env, goal, relabel, seed)))
-    return dirs
-
-
 @pytest.mark.parametrize("spec", SPECS, ids=lambda p: p.name)
 def test_every_shipped_experiment_spec_expands_to_valid_runs(spec, monkeypatch):
     # The figure commands in docs/RESULTS.md name these specs; a typo in one would only
     # surface hours into a sweep. load_spec builds (and so validates) every run's config.
-    # A transfer starts from a checkpoint that exists, a run of an earlier group, or a run
-    # of another shipped spec (which a fresh clone has not trained yet).
-    others, real = _all_run_dirs(), app.sweep.ckpt.resolve_checkpoint
-    monkeypatch.setattr(app.sweep.ckpt, "resolve_checkpoint", lambda p: p if str(p) in others else real(p))
+    # A transfer starts from a checkpoint that exists, a run of an earlier group (load_spec
+    # checks both), or a run of another shipped spec, which a fresh clone has not trained:
+    # those count as present here, and nothing else does.
+    real, runs = app.sweep.ckpt.resolve_checkpoint, REPO / "runs"
+    untrained = lambda p: p if p.is_relative_to(runs) else real(p)  # noqa: E731
+    monkeypatch.setattr(app.sweep.ckpt, "resolve_checkpoint", untrained)
+    others = {r.run_dir for other in SPECS if other != spec for g in load_spec(other) for r in g}
+    monkeypatch.setattr(app.sweep.ckpt, "resolve_checkpoint", lambda p: p if p in others else real(p))
     groups = load_spec(spec)
-    runs = [r for g in groups for r in g]
-    assert runs and len({r.run_dir for r in runs}) == len(runs)
+    runs_here = [r for g in groups for r in g]
+    assert runs_here and len({r.run_dir for r in runs_here}) == len(runs_here)
 
 
 def test_a_spec_whose_transfer_source_is_missing_fails_on_load(tmp_path):
@@ -216,3 +205,25 @@ def test_relative_paths_in_a_spec_mean_the_callers_directory_for_every_child(tmp
     assert run.run_dir == tmp_path / "rel-out" / run.name
     command = run.command()
     assert command[command.index("--out") + 1] == str(tmp_path / "rel-out" / run.name)
+
+
+def test_a_started_transfer_goes_on_when_its_source_is_gone(tmp_path):
+    # Only a new run reads `init`; one with a resume state continues without it.
+    import shutil
+
+    source = tmp_path / "source"
+    run_sweep(load_spec(write_spec(tmp_path, source, seeds=(0,), episodes=2)), "local", workers=1)
+    (src,) = load_spec(tmp_path / "spec-source.json")[0]
+    spec = json.loads(write_spec(tmp_path, tmp_path / "t", seeds=(0,), episodes=2).read_text())
+    spec["groups"][0]["init"] = str(src.run_dir)
+    (tmp_path / "t.json").write_text(json.dumps(spec))
+    assert run_sweep(load_spec(tmp_path / "t.json"), "local", workers=1)[0]["status"] == "done"
+    shutil.rmtree(source)
+    spec["groups"][0]["episodes"] = 4  # grow it: a resume, which never reads the source
+    (tmp_path / "t.json").write_text(json.dumps(spec))
+    (grown,) = load_spec(tmp_path / "t.json")[0]
+    assert "--resume" in grown.command()
+    spec["groups"][0]["seed"] = 1  # a new run from the missing source is refused on load
+    (tmp_path / "t.json").write_text(json.dumps(spec))
+    with pytest.raises(ValueError, match="'init' .* is not a checkpoint"):
+        load_spec(tmp_path / "t.json")
