@@ -107,8 +107,8 @@ def resume_episodes(run_dir: Path) -> int | None:
     """The episode count of the run's saved resume state, or None when it has none (metadata only)."""
     if not has_resume(run_dir):
         return None
-    meta = ckpt.read_meta(ckpt.resolve_checkpoint(Path(run_dir) / rundir.RESUME))
-    episodes = meta.get("counters", {}).get("episodes") if isinstance(meta.get("counters"), dict) else None
+    counters = ckpt.read_meta(ckpt.resolve_checkpoint(Path(run_dir) / rundir.RESUME)).get("counters")
+    episodes = counters.get("episodes") if isinstance(counters, dict) else None
     return episodes if isinstance(episodes, int) else None
 
 
