@@ -48,14 +48,13 @@ class Normalizer:
         for key in ("sum", "sumsq"):
             if state[key].shape != (self.dim,):
                 raise ValueError(f"normalizer {key}: expected shape ({self.dim},), got {state[key].shape}")
+            if not np.all(np.isfinite(state[key])):
+                raise ValueError(f"normalizer {key} holds non-finite values")
         count = float(state["count"][0])
         # Counts are whole numbers of samples: a count of 1e-300 would make the mean infinite
         # and every input clip, an agent that acts without any error saying why.
         if not (np.isfinite(count) and count >= 0 and count == int(count)):
             raise ValueError(f"normalizer count must be a whole number of samples, got {count!r}")
-        for key in ("sum", "sumsq"):
-            if not np.all(np.isfinite(state[key])):
-                raise ValueError(f"normalizer {key} holds non-finite values")
         self.count = count
         self.sum = np.asarray(state["sum"], dtype=np.float64).copy()
         self.sumsq = np.asarray(state["sumsq"], dtype=np.float64).copy()

@@ -43,8 +43,7 @@ def agent_card(name: str, directory: Path, meta: dict[str, Any]) -> AgentCard:
         label = f"{space}/{relabel}"
     rows = [
         f"**{escape(name)}**: {escape(env)}, **{escape(label)}**",
-        f"goal space {escape(space.upper())}, relabel {escape(relabel)}, "
-        f"preset {escape(str(meta.get('preset', '?')))}",
+        f"goal space {escape(space.upper())}, relabel {escape(relabel)}, preset {_text(meta, 'preset')}",
         f"trained {_text(meta, 'episodes')} episodes ({_text(meta, 'env_steps')} env steps), "
         f"width {_text(meta, 'hidden')}, {_text(meta, 'amp', 'none')}",
     ]
@@ -70,7 +69,7 @@ def agent_card(name: str, directory: Path, meta: dict[str, Any]) -> AgentCard:
     if metrics:
         rows.append(
             f"last {_text(config, 'eval_episodes')}-episode test in training: "
-            f"{metrics[-1]['test_success']:.2f} at {escape(str(metrics[-1]['episodes']))} episodes"
+            f"{metrics[-1]['test_success']:.2f} at {_text(metrics[-1], 'episodes')} episodes"
         )
     episodes = np.array([m["episodes"] for m in metrics], dtype=np.float64)
     success = np.array([m["test_success"] for m in metrics], dtype=np.float64)

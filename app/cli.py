@@ -13,11 +13,6 @@ from typing import Any
 
 from agent.config import PRESETS, RELABEL_STRATEGIES, TrainConfig, preset
 
-OVERRIDABLE = [
-    f
-    for f in dataclasses.fields(TrainConfig)
-    if f.name not in ("env", "goal", "relabel", "seed", "preset", "episodes", "extra")
-]
 #: What a new run is when its flag is left out.
 NEW_RUN: dict[str, Any] = {
     "env": "push",
@@ -26,6 +21,7 @@ NEW_RUN: dict[str, Any] = {
     "seed": 0,
     "preset": "cpu",
 }
+OVERRIDABLE = [f for f in dataclasses.fields(TrainConfig) if f.name not in (*NEW_RUN, "episodes", "extra")]
 #: What `--resume` may change: where and how fast the run trains, never what it learns
 #: (a changed field would make the continued run neither the old experiment nor a new one,
 #: and shape-bearing ones such as n_envs do not fit the saved state at all).
