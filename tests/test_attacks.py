@@ -6,6 +6,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -99,7 +100,9 @@ def test_a_live_record_names_its_trainer_by_pid_start_time_and_command(tmp_path)
     # Stands in for `protoge train --out RUN`: what /proc shows of a trainer.
     fake = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)", "train", "--out", str(run)])
     try:
-        assert wait_for(lambda: rundir.process_start_ticks(fake.pid) is not None, 5)
+        # Until the child has exec'd, /proc shows the forked pytest's command line, not a trainer's.
+        cmdline = Path(f"/proc/{fake.pid}/cmdline")
+        assert wait_for(lambda: b"\0train\0" in cmdline.read_bytes(), 5)
         record = rundir.progress_record("running", fake.pid)
         assert rundir.owner_alive(record, run)
         assert not rundir.owner_alive(record, other)  # a forged record copying its start time
