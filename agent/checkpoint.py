@@ -37,6 +37,10 @@ WEIGHTS = "weights.safetensors"
 META = "meta.json"
 MAX_FILE_BYTES = 2 * 1024**3  # refuse anything larger before reading it
 MAX_META_BYTES = 1024**2
+#: What a policy checkpoint holds, by tensor-name prefix: the networks that act and value,
+#: and the input normalizers. The learner writes these and the loader accepts only these.
+POLICY_PARTS = ("actor", "critic")
+NORMALIZERS = ("obs_norm", "goal_norm")
 
 
 class CheckpointError(ValueError):
@@ -161,11 +165,12 @@ def read_tensor_dir(directory: Path) -> tuple[dict[str, np.ndarray], dict[str, A
     directory = Path(directory)
     meta = read_meta(directory)
     file = directory / WEIGHTS
-    if not file.is_file():
-        raise CheckpointError(f"{file}: missing")
-    if file.stat().st_size > MAX_FILE_BYTES:
-        raise CheckpointError(f"{file}: larger than {MAX_FILE_BYTES} bytes, refusing to read")
-    blob = file.read_bytes()
+    try:  # like meta.json: a regular file (not a FIFO that would block), capped before reading
+        blob = rundir.read_regular(file, MAX_FILE_BYTES)
+    except FileNotFoundError:
+        raise CheckpointError(f"{file}: missing") from None
+    except rundir.UnreadableFile as e:
+        raise CheckpointError(f"{file}: {e}") from None
     if _sha256(blob) != meta["sha256"]:
         raise CheckpointError(f"{file}: contents do not match the SHA-256 in {META} (truncated or modified)")
     try:

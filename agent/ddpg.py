@@ -95,8 +95,8 @@ class DDPG:
         return {"actor_opt": self.actor_opt, "critic_opt": self.critic_opt}
 
     # -- state (agent.runstate puts it into checkpoint/ and resume/) -------------
-    POLICY_PARTS = ("actor", "critic")
-    NORMALIZERS = ("obs_norm", "goal_norm")
+    POLICY_PARTS = ckpt.POLICY_PARTS
+    NORMALIZERS = ckpt.NORMALIZERS
 
     def policy_state(self) -> dict[str, np.ndarray]:
         """What acting and valuing need: actor, critic and input normalizers (`checkpoint/`)."""

@@ -83,8 +83,7 @@ class Policy:
             return np.log(np.maximum(x, 0.0)) / np.log(self.gamma)
 
 
-#: The tensor name prefixes of a policy checkpoint (`DDPG.policy_state()` and the normalizers).
-POLICY_TENSORS = ("actor.", "critic.", "obs_norm.", "goal_norm.")
+POLICY_TENSORS = tuple(f"{name}." for name in (*ckpt.POLICY_PARTS, *ckpt.NORMALIZERS))
 
 
 def load_policy(path: str | Path) -> Policy:

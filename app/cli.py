@@ -198,6 +198,10 @@ def _eval(args: argparse.Namespace) -> int:
     from agent.policy import load_policy
 
     result = evaluate_policy(load_policy(args.path), args.episodes, args.seed)
+    if args.out is not None:  # the lab's agent card reads it: never a half-written file
+        from agent.checkpoint import atomic_write_json
+
+        atomic_write_json(args.out, result)
     print(json.dumps(result))
     return 0
 
@@ -274,6 +278,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("path", type=Path, help="run directory or checkpoint directory")
     p.add_argument("--episodes", type=_positive_int, default=100)
     p.add_argument("--seed", type=int, default=123)
+    p.add_argument("--out", type=Path, default=None, help="also write the result here (e.g. DIR/eval.json)")
     p = sub.add_parser("plot", help="learning curves (coarse test success vs episodes) of run directories")
     p.add_argument("runs", type=Path, nargs="+")
     p.add_argument("--out", type=Path, required=True)

@@ -1,7 +1,9 @@
 """A run directory is someone's data: a careless flag or a second trainer must not damage it."""
 
 import json
+import os
 import shutil
+import threading
 
 import pytest
 
@@ -160,8 +162,33 @@ def test_eval_over_no_episodes_is_refused(n, capsys):
     assert e.value.code == 2 and "must be at least 1" in capsys.readouterr().err
 
 
-def test_the_policy_loader_knows_every_part_the_learner_saves():
-    from agent.ddpg import DDPG
-    from agent.policy import POLICY_TENSORS
+def test_eval_out_writes_what_it_prints_and_the_agent_card_reads_it(finished, tmp_path, capsys):
+    from app.agent_card import EVAL
 
-    assert POLICY_TENSORS == tuple(f"{p}." for p in (*DDPG.POLICY_PARTS, *DDPG.NORMALIZERS))
+    out = tmp_path / EVAL
+    assert main(["eval", str(finished), "--episodes", "2", "--seed", "7", "--out", str(out)]) == 0
+    printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert json.loads(out.read_text()) == printed and printed["episodes"] == 2
+    assert [p.name for p in tmp_path.iterdir()] == [EVAL]  # no temp left beside it
+
+
+def test_a_fifo_for_weights_is_named_as_such_and_never_blocks(finished, tmp_path):
+    from agent.policy import load_policy
+
+    d = tmp_path / "ckpt"
+    shutil.copytree(finished / "checkpoint", d)
+    (d / ckpt.WEIGHTS).unlink()
+    os.mkfifo(d / ckpt.WEIGHTS)  # nobody writes to it: a blocking open or read would hang the caller
+    errors = []
+    t = threading.Thread(target=lambda: errors.append(pytest.raises(ckpt.CheckpointError, load_policy, d)))
+    t.start()
+    t.join(5)
+    assert not t.is_alive() and "not a regular file" in str(errors[0].value)
+
+
+def test_every_tensor_the_learner_saves_for_a_policy_is_one_the_loader_accepts(finished):
+    from agent.policy import load_policy
+
+    tensors, _ = ckpt.read_tensor_dir(finished / "checkpoint")
+    assert {k.split(".")[0] for k in tensors} == {*ckpt.POLICY_PARTS, *ckpt.NORMALIZERS}
+    assert load_policy(finished).critic is not None
