@@ -1,9 +1,10 @@
-"""Wall-clock minutes to 0.9 coarse test success on FetchPush (OBJGRIP, futureactual).
+"""Wall-clock minutes to 0.9 coarse test success on FetchPush (OBJGRIP, futureactual), or `--env`.
 
     .venv/bin/python bench/end_to_end.py --preset cpu --seeds 0 1     # ~25 minutes here
     .venv/bin/python bench/end_to_end.py --preset cpu --seeds 0 --overlap --threads 1
     .venv/bin/python bench/end_to_end.py --preset paper --seeds 0 --minutes 45
     .venv/bin/python bench/end_to_end.py --set batch_size=2048 --set transitions_per_update=4 --no-write
+    .venv/bin/python bench/end_to_end.py --env pickandplace --seeds 20 --minutes 45 --no-write
     .venv/bin/python bench/end_to_end.py --summarize-only             # table + plot from runs/e2e
 
 Each seed trains alone (run it on an otherwise idle machine) into
@@ -100,12 +101,15 @@ def train_to_target(
     return hit
 
 
-def train(preset_name: str, seed: int, episodes: int, target: float, minutes: float, overrides: dict) -> None:
+def train(
+    preset_name: str, env: str, seed: int, episodes: int, target: float, minutes: float, overrides: dict
+) -> None:
     cfg = preset(
-        preset_name, "push", goal="objgrip", relabel="futureactual", seed=seed, episodes=episodes, **overrides
+        preset_name, env, goal="objgrip", relabel="futureactual", seed=seed, episodes=episodes, **overrides
     )
     tag = "".join(f"-{k}{'' if v is True else v}" for k, v in sorted(overrides.items()))
-    run = RUNS / f"{preset_name}{tag}-s{seed}"
+    where = "" if env == "push" else f"{env}-"  # Push runs keep the names they had before --env
+    run = RUNS / f"{where}{preset_name}{tag}-s{seed}"
     if (run / "metrics.jsonl").exists():
         print(f"{run}: exists, skipped (delete it to rerun)")
         return
@@ -217,6 +221,7 @@ def parse_set(item: str) -> tuple[str, object]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--preset", default="cpu")
+    ap.add_argument("--env", default="push", help="a Fetch task with an OBJGRIP space (push, pickandplace)")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--episodes", type=int, default=2000, help="budget per seed if the target is not reached")
     ap.add_argument("--target", type=float, default=0.9)
@@ -240,7 +245,7 @@ def main() -> None:
         overrides["threads"] = args.threads
     if not args.summarize_only:
         for seed in args.seeds:
-            train(args.preset, seed, args.episodes, args.target, args.minutes, overrides)
+            train(args.preset, args.env, seed, args.episodes, args.target, args.minutes, overrides)
     summarize(args.target, write=not args.no_write)
 
 
