@@ -135,6 +135,7 @@ def draw(ax: Axes, groups: dict[str, list[tuple[np.ndarray, np.ndarray]]]) -> di
             "episodes_to_0.5": [episodes_to(c, 0.5) for c in curves],
             "episodes_to_0.9": [episodes_to(c, 0.9) for c in curves],
             "final": [float(c[1][-1]) for c in curves],
+            "best": [float(c[1].max()) for c in curves],
         }
     return summary
 

@@ -116,13 +116,14 @@ def block(runs: tuple[str, ...], png: str, title: str, spec: str) -> list[str] |
         "Episodes until the 24-episode coarse test success first reached 0.5 / 0.9, per seed",
         "('-': not within the episodes run).",
         "",
-        "| configuration | seeds | episodes to 0.5 | episodes to 0.9 | final test success |",
-        "|---|---|---|---|---|",
+        "| configuration | seeds | episodes to 0.5 | episodes to 0.9 "
+        "| best test success | final test success |",
+        "|---|---|---|---|---|---|",
     ]
     for label, s in sorted(summary.items()):
-        final = ", ".join(f"{v:.2f}" for v in s["final"])
+        best, final = (", ".join(f"{v:.2f}" for v in s[k]) for k in ("best", "final"))
         to5, to9 = fmt(s["episodes_to_0.5"]), fmt(s["episodes_to_0.9"])
-        lines.append(f"| {label} | {s['seeds']} | {to5} | {to9} | {final} |")
+        lines.append(f"| {label} | {s['seeds']} | {to5} | {to9} | {best} | {final} |")
     return lines
 
 

@@ -187,12 +187,14 @@ def test_each_seed_band_has_its_own_line_colour():
     from app.plot import draw
 
     x = np.array([100, 200])
-    groups = {"A": [(x, np.array([0.0, 0.5]))], "B": [(x, np.array([0.1, 0.2])), (x, np.array([0.3, 0.4]))]}
+    groups = {"A": [(x, np.array([0.0, 0.5]))], "B": [(x, np.array([0.1, 0.2])), (x, np.array([0.4, 0.3]))]}
     fig, ax = plt.subplots()
     summary = draw(ax, groups)
     (band,) = ax.collections
     assert tuple(band.get_facecolor()[0][:3]) == pytest.approx(to_rgb(ax.lines[1].get_color()))
     assert summary["B"]["seeds"] == 2 and summary["A"]["episodes_to_0.5"] == [200]
+    # A claim like "scratch never exceeds 0.17" needs each seed's best, not only its last test.
+    assert summary["B"]["best"] == [0.2, 0.4] and summary["B"]["final"] == pytest.approx([0.2, 0.3])
     plt.close(fig)
 
 
