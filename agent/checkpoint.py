@@ -147,8 +147,8 @@ def read_meta(directory: Path) -> dict[str, Any]:
         data = rundir.read_regular(file, MAX_META_BYTES)
     except FileNotFoundError:
         raise CheckpointError(f"{file}: missing") from None
-    except rundir.UnreadableFile as e:
-        raise CheckpointError(f"{file}: {e}") from None
+    except rundir.UnreadableFile as e:  # its message starts with the file's name
+        raise CheckpointError(f"{directory}: {e}") from None
     try:
         meta = json.loads(data.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
@@ -170,7 +170,7 @@ def read_tensor_dir(directory: Path) -> tuple[dict[str, np.ndarray], dict[str, A
     except FileNotFoundError:
         raise CheckpointError(f"{file}: missing") from None
     except rundir.UnreadableFile as e:
-        raise CheckpointError(f"{file}: {e}") from None
+        raise CheckpointError(f"{directory}: {e}") from None
     if _sha256(blob) != meta["sha256"]:
         raise CheckpointError(f"{file}: contents do not match the SHA-256 in {META} (truncated or modified)")
     try:

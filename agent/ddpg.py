@@ -95,15 +95,12 @@ class DDPG:
         return {"actor_opt": self.actor_opt, "critic_opt": self.critic_opt}
 
     # -- state (agent.runstate puts it into checkpoint/ and resume/) -------------
-    POLICY_PARTS = ckpt.POLICY_PARTS
-    NORMALIZERS = ckpt.NORMALIZERS
-
     def policy_state(self) -> dict[str, np.ndarray]:
         """What acting and valuing need: actor, critic and input normalizers (`checkpoint/`)."""
         out: dict[str, np.ndarray] = {}
-        for name in self.POLICY_PARTS:
+        for name in ckpt.POLICY_PARTS:
             out.update(ckpt.module_arrays(name, getattr(self, name)))
-        for name in self.NORMALIZERS:
+        for name in ckpt.NORMALIZERS:
             out.update(ckpt.normalizer_arrays(name, getattr(self, name)))
         return out
 
@@ -118,18 +115,18 @@ class DDPG:
 
     def load_policy_state(self, state: dict[str, np.ndarray], source: str) -> None:
         """Load a policy (transfer, `--init`); the targets start as copies of it."""
-        for name in self.POLICY_PARTS:
+        for name in ckpt.POLICY_PARTS:
             ckpt.load_module(name, getattr(self, name), state, source)
-        for name in self.NORMALIZERS:
+        for name in ckpt.NORMALIZERS:
             ckpt.load_normalizer(name, getattr(self, name), state, source)
         self.actor_target.load_state_dict(self.actor.state_dict())
         self.critic_target.load_state_dict(self.critic.state_dict())
 
     def load_state(self, state: dict[str, np.ndarray], source: str, updates: int) -> None:
         """Inverse of `state` (names and shapes checked); the working copies follow in place."""
-        for name in (*self.POLICY_PARTS, "actor_target", "critic_target"):
+        for name in (*ckpt.POLICY_PARTS, "actor_target", "critic_target"):
             ckpt.load_module(name, getattr(self, name), state, source)
-        for name in self.NORMALIZERS:
+        for name in ckpt.NORMALIZERS:
             ckpt.load_normalizer(name, getattr(self, name), state, source)
         for name, opt in self.optimizers().items():
             load_optimizer_arrays(name, opt, state)

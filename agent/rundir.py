@@ -9,6 +9,7 @@ readers take only regular files, read at most a few MB without blocking (a FIFO 
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import stat
@@ -64,8 +65,10 @@ def read_regular(path: Path, limit: int, tail: bool = False) -> bytes:
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOFOLLOW)
     except OSError as e:
-        if e.errno == 2:
+        if e.errno == errno.ENOENT:
             raise FileNotFoundError(path) from None
+        if e.errno == errno.ELOOP:  # O_NOFOLLOW: a run dir is anyone's, its links may point anywhere
+            raise UnreadableFile(f"{path.name}: a symbolic link (not followed)") from None
         raise UnreadableFile(f"{path.name}: {e.strerror}") from None
     try:
         st = os.fstat(fd)

@@ -8,17 +8,17 @@
     .venv/bin/python bench/end_to_end.py --summarize-only             # table + plot from runs/e2e
 
 Each seed trains alone (run it on an otherwise idle machine) into
-`runs/e2e/<preset>-s<seed>`. A 24-episode evaluation at or above the target passes an
-agent of 0.8 about one time in nine, so each such hit is confirmed by a 100-episode
-evaluation on seeds of its own (`confirm.jsonl`); the run stops at the first confirmed
-hit, or at the first evaluation past `--minutes` of its own wall time. Minutes are the
-run's own `wall_s` at that evaluation: collection, learning and the 24-episode
-evaluations, not process start-up or the confirmations (measurement, not training).
-A Stable-Baselines3 baseline from `bench/sb3_baseline.py` (its own venv) is added to
-the table and plot when its `runs/e2e/sb3-s*/metrics.jsonl` exist. `--set` tries
-another configuration (its runs are named after the overrides); `--no-write` prints
-the table of every run under `runs/e2e` instead of rewriting docs/RESULTS.md's block
-and plot.
+`runs/e2e/<preset>-s<seed>` (`<env>-<preset>-s<seed>` outside Push). A 24-episode
+evaluation at or above the target passes an agent of 0.8 about one time in nine, so each
+such hit is confirmed by a 100-episode evaluation on seeds of its own (`confirm.jsonl`);
+the run stops at the first confirmed hit, or at the first evaluation past `--minutes` of
+its own wall time. Minutes are the run's own `wall_s` at that evaluation: collection,
+learning and the 24-episode evaluations, not process start-up or the confirmations
+(measurement, not training). A Stable-Baselines3 baseline from `bench/sb3_baseline.py`
+(its own venv) is added to the table and plot when its `runs/e2e/sb3-s*/metrics.jsonl`
+exist. `--set` tries another configuration (its runs are named after the overrides);
+`--no-write` prints the table of every run under `runs/e2e` instead of rewriting
+docs/RESULTS.md's block and plot.
 """
 
 from __future__ import annotations
@@ -44,6 +44,7 @@ RUNS = ROOT / "runs" / "e2e"
 PNG = ROOT / "docs" / "end-to-end-push-confirmed.png"
 
 
+ENVS = ("push", "pickandplace", "slide", "pushandreach")  # the tasks with an OBJGRIP space
 CONFIRM = "confirm.jsonl"
 CONFIRM_EPISODES = 100
 # Far from the training evaluations' seeds (agent.train.EVAL_SEED_BASE + 24 per evaluation)
@@ -144,7 +145,8 @@ def summarize(target: float, write: bool = True) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = curves()
+    others = tuple(f"{e}-" for e in ENVS if e != "push")
+    runs = {n: lines for n, lines in curves().items() if not (write and n.startswith(others))}
     if not runs:
         print(f"no runs under {RUNS}")
         return
@@ -221,7 +223,12 @@ def parse_set(item: str) -> tuple[str, object]:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--preset", default="cpu")
-    ap.add_argument("--env", default="push", help="a Fetch task with an OBJGRIP space (push, pickandplace)")
+    ap.add_argument(
+        "--env",
+        choices=ENVS,
+        default="push",
+        help="the task; a run outside Push is named after it and needs --no-write (the block is Push's)",
+    )
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--episodes", type=int, default=2000, help="budget per seed if the target is not reached")
     ap.add_argument("--target", type=float, default=0.9)
@@ -238,6 +245,8 @@ def main() -> None:
     ap.add_argument("--summarize-only", action="store_true")
     ap.add_argument("--no-write", action="store_true", help="print the table; leave RESULTS.md and the PNG")
     args = ap.parse_args()
+    if args.env != "push" and not (args.no_write or args.summarize_only):
+        ap.error(f"--env {args.env} needs --no-write: RESULTS.md's block and plot are FetchPush's")
     overrides: dict = dict(parse_set(item) for item in args.set)
     if args.overlap:
         overrides["overlap"] = True

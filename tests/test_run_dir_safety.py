@@ -172,18 +172,34 @@ def test_eval_out_writes_what_it_prints_and_the_agent_card_reads_it(finished, tm
     assert [p.name for p in tmp_path.iterdir()] == [EVAL]  # no temp left beside it
 
 
-def test_a_fifo_for_weights_is_named_as_such_and_never_blocks(finished, tmp_path):
+@pytest.mark.parametrize("odd", ["fifo", "symlink"])
+def test_weights_that_are_not_a_regular_file_are_named_as_such_and_never_block(odd, finished, tmp_path):
     from agent.policy import load_policy
 
     d = tmp_path / "ckpt"
     shutil.copytree(finished / "checkpoint", d)
-    (d / ckpt.WEIGHTS).unlink()
-    os.mkfifo(d / ckpt.WEIGHTS)  # nobody writes to it: a blocking open or read would hang the caller
-    errors = []
-    t = threading.Thread(target=lambda: errors.append(pytest.raises(ckpt.CheckpointError, load_policy, d)))
+    weights = d / ckpt.WEIGHTS
+    if odd == "fifo":
+        weights.unlink()
+        os.mkfifo(weights)  # nobody writes to it: a blocking open or read would hang the caller
+    else:
+        weights.rename(tmp_path / "elsewhere")
+        weights.symlink_to(tmp_path / "elsewhere")  # a run dir's links may point anywhere
+    raised: list[BaseException] = []
+
+    def load() -> None:
+        try:
+            load_policy(d)
+        except BaseException as e:  # noqa: BLE001 - handed to the test thread below
+            raised.append(e)
+
+    t = threading.Thread(target=load, daemon=True)
     t.start()
     t.join(5)
-    assert not t.is_alive() and "not a regular file" in str(errors[0].value)
+    assert not t.is_alive(), "reading the weights blocked"
+    assert len(raised) == 1 and isinstance(raised[0], ckpt.CheckpointError), raised
+    want = "not a regular file" if odd == "fifo" else "a symbolic link (not followed)"
+    assert str(raised[0]) == f"{d}: {ckpt.WEIGHTS}: {want}"
 
 
 def test_every_tensor_the_learner_saves_for_a_policy_is_one_the_loader_accepts(finished):
