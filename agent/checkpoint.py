@@ -141,14 +141,20 @@ def resolve_checkpoint(path: Path) -> Path:
     )
 
 
-def read_meta(directory: Path) -> dict[str, Any]:
-    file = Path(directory) / META
-    try:  # a regular file, capped, never blocking: anyone may have put it in a runs dir
-        data = rundir.read_regular(file, MAX_META_BYTES)
+def _read_part(directory: Path, name: str, limit: int) -> bytes:
+    """A checkpoint file's bytes: a regular file, capped, never blocking (anyone may have put
+    a FIFO or a link in a runs dir), or a CheckpointError that names it."""
+    try:
+        return rundir.read_regular(directory / name, limit)
     except FileNotFoundError:
-        raise CheckpointError(f"{file}: missing") from None
+        raise CheckpointError(f"{directory / name}: missing") from None
     except rundir.UnreadableFile as e:  # its message starts with the file's name
         raise CheckpointError(f"{directory}: {e}") from None
+
+
+def read_meta(directory: Path) -> dict[str, Any]:
+    file = Path(directory) / META
+    data = _read_part(Path(directory), META, MAX_META_BYTES)
     try:
         meta = json.loads(data.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
@@ -165,12 +171,7 @@ def read_tensor_dir(directory: Path) -> tuple[dict[str, np.ndarray], dict[str, A
     directory = Path(directory)
     meta = read_meta(directory)
     file = directory / WEIGHTS
-    try:  # like meta.json: a regular file (not a FIFO that would block), capped before reading
-        blob = rundir.read_regular(file, MAX_FILE_BYTES)
-    except FileNotFoundError:
-        raise CheckpointError(f"{file}: missing") from None
-    except rundir.UnreadableFile as e:
-        raise CheckpointError(f"{directory}: {e}") from None
+    blob = _read_part(directory, WEIGHTS, MAX_FILE_BYTES)
     if _sha256(blob) != meta["sha256"]:
         raise CheckpointError(f"{file}: contents do not match the SHA-256 in {META} (truncated or modified)")
     try:
