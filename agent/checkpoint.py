@@ -72,31 +72,42 @@ def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def write_tensor_dir(directory: Path, tensors: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
-    """Write `tensors` + `meta` as a checkpoint directory, replacing it atomically."""
-    directory = Path(directory)
+def write_tensor_files(directory: Path, tensors: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+    """Write the two checkpoint files into `directory`: the weights, then the meta.json
+    that vouches for them (hash and manifest)."""
     arrays = {k: np.ascontiguousarray(v) for k, v in tensors.items()}
     blob = st_save_bytes(arrays)
     meta = dict(meta)
     meta["format"] = FORMAT
     meta["sha256"] = _sha256(blob)
     meta["tensors"] = {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in arrays.items()}
+    atomic_write_bytes(Path(directory) / WEIGHTS, blob)
+    atomic_write_json(Path(directory) / META, meta)
+
+
+def write_tensor_dir(directory: Path, tensors: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+    """Write `tensors` + `meta` as a checkpoint directory, replacing it atomically."""
+    directory = Path(directory)
     directory.parent.mkdir(parents=True, exist_ok=True)
     new = Path(tempfile.mkdtemp(prefix=f".{directory.name}.new.", dir=directory.parent))
     try:
-        atomic_write_bytes(new / WEIGHTS, blob)
-        atomic_write_json(new / META, meta)
-        old = directory.with_name(directory.name + ".old")
-        if old.exists():
-            shutil.rmtree(old)
-        if directory.exists():
-            os.replace(directory, old)
-        os.replace(new, directory)
-        if old.exists():
-            shutil.rmtree(old)
+        write_tensor_files(new, tensors, meta)
+        swap_in(new, directory)
     except BaseException:
         shutil.rmtree(new, ignore_errors=True)
         raise
+
+
+def swap_in(new: Path, directory: Path) -> None:
+    """Put the finished directory `new` in place of `directory` (see the module docstring)."""
+    old = directory.with_name(directory.name + ".old")
+    if old.exists():
+        shutil.rmtree(old)
+    if directory.exists():
+        os.replace(directory, old)
+    os.replace(new, directory)
+    if old.exists():
+        shutil.rmtree(old)
 
 
 #: The random part mkstemp/mkdtemp append: 8 characters from their alphabet.

@@ -206,6 +206,27 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _ship(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from agent.ship import ship
+
+    with tqdm(total=args.episodes, unit="ep", desc="eval", dynamic_ncols=True, disable=None) as bar:
+        result = ship(
+            args.run,
+            args.into,
+            name=args.name,
+            episodes=args.episodes,
+            seed=args.seed,
+            replace=args.replace,
+            progress=lambda done: bar.update(done - bar.n),
+        )
+    if not result["curve_points"]:
+        print(f"warning: {args.run} has no metrics.jsonl: the agent ships without a curve", file=sys.stderr)
+    print(json.dumps(result))
+    return 0
+
+
 def _plot(args: argparse.Namespace) -> int:
     from app.plot import plot
 
@@ -279,6 +300,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=_positive_int, default=100)
     p.add_argument("--seed", type=int, default=123)
     p.add_argument("--out", type=Path, default=None, help="also write the result here (e.g. DIR/eval.json)")
+    p = sub.add_parser(
+        "ship", help="make a run's checkpoint a shipped agent (checkpoints/NAME) with its own eval.json"
+    )
+    p.add_argument("run", type=Path, help="run directory or checkpoint directory")
+    p.add_argument(
+        "--name", default=None, help="agent name (default ENV-GOAL-RELABEL, e.g. push-objgrip-futureactual)"
+    )
+    p.add_argument(
+        "--into", type=Path, default=Path("checkpoints"), help="agents directory (default checkpoints)"
+    )
+    p.add_argument("--episodes", type=_positive_int, default=200, help="evaluation episodes (default 200)")
+    p.add_argument("--seed", type=int, default=123)
+    p.add_argument("--replace", action="store_true", help="replace the agent already shipped under that name")
     p = sub.add_parser("plot", help="learning curves (coarse test success vs episodes) of run directories")
     p.add_argument("runs", type=Path, nargs="+")
     p.add_argument("--out", type=Path, required=True)
@@ -311,7 +345,9 @@ def main(argv: list[str] | None = None) -> int:
     from agent.train import TrainingError
 
     try:
-        return {"train": _train, "eval": _eval, "plot": _plot, "sweep": _sweep, "lab": _lab}[args.cmd](args)
+        return {"train": _train, "eval": _eval, "ship": _ship, "plot": _plot, "sweep": _sweep, "lab": _lab}[
+            args.cmd
+        ](args)
     except (CheckpointError, ValueError, TrainingError, RunBusy) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -24,7 +24,7 @@ from pathlib import Path
 from threading import Lock
 
 from agent import rundir
-from agent.checkpoint import CheckpointError, atomic_write_json
+from agent.checkpoint import META, CheckpointError, atomic_write_json
 from agent.runstate import read_policy_meta
 from app.paths import REPO
 from app.train_process import train_command, train_config
@@ -88,6 +88,21 @@ def safe_child(root: Path, name: str) -> Path:
     return path
 
 
+def _agent_names(root: Path) -> list[str]:
+    """The names under `root` that may hold an agent. Hidden ones are being built (`protoge
+    ship`); `NAME.old` is the agent NAME itself when a crash came between a swap's two
+    renames (resolve_checkpoint reads it under NAME), else the swap's leftover."""
+    names = {p.name for p in root.iterdir() if not p.name.startswith(".")}
+    out = set()
+    for n in names:
+        live = n.removesuffix(".old")
+        if live == n or (live not in names and (root / n / META).is_file()):
+            out.add(live)
+        elif live not in names:
+            out.add(n)  # a run that merely ends in .old
+    return sorted(out)
+
+
 class Agents:
     """Trained agents the lab can play: `checkpoints/*` and `runs/*/checkpoint`."""
 
@@ -101,12 +116,12 @@ class Agents:
         for root, prefix in ((self.checkpoints_dir, ""), (self.runs_dir, "runs/")):
             if not root.is_dir():
                 continue
-            for d in sorted(root.iterdir()):
+            for name in _agent_names(root):
                 try:
-                    meta, _ = read_policy_meta(safe_child(root, d.name))
+                    meta, _ = read_policy_meta(safe_child(root, name))
                 except (CheckpointError, ValueError, OSError):
                     continue
-                out[prefix + d.name] = meta
+                out[prefix + name] = meta
         return out
 
     def names(self, env: str) -> list[str]:

@@ -8,6 +8,7 @@
     .venv/bin/protoge sweep experiments/fig4-all.json --workers 2          # 5 seeds, shipped Push ALL source
     .venv/bin/protoge sweep experiments/fig3-push-long.json --workers 2    # 15 runs; ALL-fa is all-push
     .venv/bin/protoge sweep experiments/fig3-slide-long.json --workers 2   # 16 runs, fa seeds first
+    .venv/bin/protoge sweep experiments/fig3-pickandplace-long.json --workers 2  # 18 runs, fa arms first
     .venv/bin/protoge sweep experiments/all-push.json --workers 2          # ALL after the criteria change
     .venv/bin/protoge sweep experiments/all-pickandplace.json --workers 1
     .venv/bin/python bench/figures.py                 # every panel; or name some: ... figures.py fig4-objgrip
@@ -82,6 +83,13 @@ FIGURES = [
         "docs/fig3-slide-long.png",
         "Figure 3 at length: FetchSlide, OBJ-0.03 vs OBJ-0.05 (fa: 5 seeds, f: 3), 4,000 episodes",
         "experiments/fig3-slide-long.json",
+    ),
+    (
+        "fig3-pickandplace-long",
+        ("runs/fig3-pickandplace-long",),
+        "docs/fig3-pickandplace-long.png",
+        "Figure 3 at length: FetchPickAndPlace, 3 seeds, 5,000 episodes",
+        "experiments/fig3-pickandplace-long.json",
     ),
     (
         "all-push",

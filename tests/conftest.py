@@ -27,23 +27,27 @@ TINY_ARGS = (
 )
 
 
+def tiny_config(env: str = "reach", goal: str = "grip", **overrides):
+    """A `cpu`-preset config that trains in seconds: what a test of files and faults needs."""
+    sizes = dict(
+        n_envs=2,
+        hidden=16,
+        batch_size=32,
+        episodes=4,
+        eval_every=2,
+        eval_episodes=1,
+        warmup_transitions=100,
+        threads=1,
+    )
+    return cpu(env, goal=goal, **{**sizes, **overrides})
+
+
 @pytest.fixture(scope="session")
 def tiny_checkpoints(tmp_path_factory):
     """A checkpoints dir with one tiny (barely trained) agent per env the tests play."""
     root = tmp_path_factory.mktemp("checkpoints")
     for env, goal in (("push", "objgrip"), ("pushandreach", "all")):
-        cfg = cpu(
-            env,
-            goal=goal,
-            n_envs=2,
-            hidden=16,
-            batch_size=32,
-            episodes=2,
-            eval_every=2,
-            eval_episodes=1,
-            warmup_transitions=100,
-            threads=1,
-        )
+        cfg = tiny_config(env, goal, episodes=2)
         run = tmp_path_factory.mktemp(f"run-{env}")
         Trainer(cfg, run).run()
         (run / "checkpoint").rename(root / f"{env}-{goal}-futureactual")

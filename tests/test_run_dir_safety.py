@@ -9,24 +9,13 @@ import pytest
 
 from agent import checkpoint as ckpt
 from agent import runstate
-from agent.config import cpu
 from agent.train import Trainer
 from app.cli import main
+from tests.conftest import tiny_config
 
 
 def tiny(episodes=4):
-    return cpu(
-        "reach",
-        goal="grip",
-        n_envs=2,
-        hidden=16,
-        batch_size=32,
-        episodes=episodes,
-        eval_every=2,
-        eval_episodes=1,
-        warmup_transitions=100,
-        threads=1,
-    )
+    return tiny_config(episodes=episodes)
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ from agent.evaluate import evaluate_policy
 from agent.policy import load_policy
 from tests.conftest import REPO
 
-SHIPPED = sorted(p for p in (REPO / "checkpoints").iterdir() if p.is_dir())
+SHIPPED = sorted(p for p in (REPO / "checkpoints").iterdir() if p.is_dir() and not p.name.startswith("."))
 
 
 def test_the_default_agent_is_shipped():
