@@ -185,12 +185,21 @@ def exclusive(run_dir: Path) -> Iterator[None]:
     away with its process however it dies, so a killed run never blocks its own resume.
     """
     # O_NOFOLLOW: a planted symlink must not make the lock create or open a file elsewhere.
-    fd = os.open(Path(run_dir) / rundir.LOCK, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    flags = os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW
+    busy = RunBusy(f"{run_dir}: another process is training this run now")
+    with flocked(Path(run_dir) / rundir.LOCK, flags, busy):
+        yield
+
+
+@contextmanager
+def flocked(path: Path, flags: int, busy: Exception) -> Iterator[None]:
+    """Hold an exclusive flock on `path` (opened with `flags`), or raise `busy` at once."""
+    fd = os.open(path, flags, 0o644)
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise RunBusy(f"{run_dir}: another process is training this run now") from None
+            raise busy from None
         yield
     finally:
         os.close(fd)  # releases the lock

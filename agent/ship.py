@@ -11,20 +11,18 @@ or a second ship at the same time leaves the previous agent as it was.
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import json
 import os
 import re
 import shutil
 import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from agent import checkpoint as ckpt
-from agent import rundir
+from agent import rundir, runstate
 from agent.config import RELABEL_STRATEGIES
 from agent.evaluate import evaluate_policy
 from agent.policy import load_policy
@@ -102,21 +100,6 @@ def _own_init(config: dict[str, Any], dest: Path) -> None:
         extra["init"] = f"{init} (the agent shipped there before, weights sha256 {sha})"
 
 
-@contextlib.contextmanager
-def _locked(into: Path) -> Iterator[None]:
-    """One ship at a time per agents directory: the existence check and the swap must see
-    the same directory, and a stale temp may only be swept when no ship is building it."""
-    fd = os.open(into, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise ShipError(f"{into}: another `protoge ship` is writing here now") from None
-        yield
-    finally:
-        os.close(fd)
-
-
 def _existing(dest: Path) -> Path | None:
     """The agent now at `dest` (or, after a crash between a swap's renames, at `dest.old`)."""
     for d in (dest, dest.with_name(dest.name + ".old")):
@@ -164,7 +147,10 @@ def ship(
     into = Path(into)
     into.mkdir(parents=True, exist_ok=True)
     dest = into / name
-    with _locked(into):
+    # One ship at a time per agents directory: the existence check and the swap must see the
+    # same directory, and a stale temp may only be swept when no ship is building it.
+    busy = ShipError(f"{into}: another `protoge ship` is writing here now")
+    with runstate.flocked(into, os.O_RDONLY | os.O_DIRECTORY, busy):
         existing = _existing(dest)
         if existing is not None and not replace:
             raise ShipError(f"{existing} already holds an agent; pass --replace to put this one in its place")

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import signal
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -193,11 +194,22 @@ def _check_resume_flags(args: argparse.Namespace, saved: TrainConfig, overrides:
         )
 
 
+@contextlib.contextmanager
+def _episode_bar(total: int) -> Iterator[Callable[[int], None]]:
+    """A terminal bar for an evaluation (`progress(done)`); silent when stderr is not a terminal."""
+    from tqdm import tqdm
+
+    with tqdm(total=total, unit="ep", desc="eval", dynamic_ncols=True, disable=None) as bar:
+        yield lambda done: bar.update(done - bar.n)
+
+
 def _eval(args: argparse.Namespace) -> int:
     from agent.evaluate import evaluate_policy
     from agent.policy import load_policy
 
-    result = evaluate_policy(load_policy(args.path), args.episodes, args.seed)
+    policy = load_policy(args.path)
+    with _episode_bar(args.episodes) as progress:
+        result = evaluate_policy(policy, args.episodes, args.seed, progress=progress)
     if args.out is not None:  # the lab's agent card reads it: never a half-written file
         from agent.checkpoint import atomic_write_json
 
@@ -207,11 +219,9 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _ship(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from agent.ship import ship
 
-    with tqdm(total=args.episodes, unit="ep", desc="eval", dynamic_ncols=True, disable=None) as bar:
+    with _episode_bar(args.episodes) as progress:
         result = ship(
             args.run,
             args.into,
@@ -219,7 +229,7 @@ def _ship(args: argparse.Namespace) -> int:
             episodes=args.episodes,
             seed=args.seed,
             replace=args.replace,
-            progress=lambda done: bar.update(done - bar.n),
+            progress=progress,
         )
     if not result["curve_points"]:
         print(f"warning: {args.run} has no metrics.jsonl: the agent ships without a curve", file=sys.stderr)

@@ -1,5 +1,6 @@
 """Shared fixtures: a tiny trained checkpoint and a headless lab."""
 
+import shutil
 import time
 from types import SimpleNamespace
 
@@ -40,6 +41,27 @@ def tiny_config(env: str = "reach", goal: str = "grip", **overrides):
         threads=1,
     )
     return cpu(env, goal=goal, **{**sizes, **overrides})
+
+
+@pytest.fixture(scope="session")
+def finished(tmp_path_factory):
+    """A finished tiny reach run (checkpoint, resume state, metrics): read it, never change it."""
+    run = tmp_path_factory.mktemp("finished") / "run"
+    Trainer(tiny_config(), run).run()
+    return run
+
+
+@pytest.fixture
+def run(finished, tmp_path):
+    """A copy of `finished` that a test may damage."""
+    d = tmp_path / "run"
+    shutil.copytree(finished, d)
+    return d
+
+
+def snapshot(d):
+    """Every file under `d` and its bytes: what "nothing changed" compares."""
+    return {p.relative_to(d): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
 
 
 @pytest.fixture(scope="session")

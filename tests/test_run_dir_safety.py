@@ -11,29 +11,11 @@ from agent import checkpoint as ckpt
 from agent import runstate
 from agent.train import Trainer
 from app.cli import main
-from tests.conftest import tiny_config
+from tests.conftest import snapshot, tiny_config
 
 
 def tiny(episodes=4):
     return tiny_config(episodes=episodes)
-
-
-@pytest.fixture(scope="module")
-def finished(tmp_path_factory):
-    run = tmp_path_factory.mktemp("finished") / "run"
-    Trainer(tiny(), run).run()
-    return run
-
-
-@pytest.fixture
-def run(finished, tmp_path):
-    d = tmp_path / "run"
-    shutil.copytree(finished, d)
-    return d
-
-
-def snapshot(d):
-    return {p.relative_to(d): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
 
 
 @pytest.mark.parametrize(

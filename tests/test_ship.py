@@ -1,7 +1,6 @@
 """`protoge ship`: a run becomes a self-contained agent, or nothing changes."""
 
 import json
-import shutil
 
 import pytest
 
@@ -10,30 +9,11 @@ from agent import rundir
 from agent import ship as shipping
 from agent.evaluate import evaluate_policy
 from agent.policy import load_policy
-from agent.train import Trainer
 from app.cli import main
 from app.jobs import Agents
-from tests.conftest import tiny_config
+from tests.conftest import snapshot
 
 NAME = "reach-grip-futureactual"
-
-
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory):
-    run = tmp_path_factory.mktemp("trained") / "run"
-    Trainer(tiny_config(), run).run()
-    return run
-
-
-@pytest.fixture
-def run(trained, tmp_path):
-    d = tmp_path / "run"
-    shutil.copytree(trained, d)
-    return d
-
-
-def snapshot(d):
-    return {p.relative_to(d): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
 
 
 def test_a_shipped_run_is_the_checkpoint_its_curve_so_far_and_an_eval_of_those_files(run, tmp_path):
