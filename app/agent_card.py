@@ -52,17 +52,20 @@ def agent_card(name: str, directory: Path, meta: dict[str, Any]) -> AgentCard:
     if isinstance(extra.get("init"), str):
         # A transfer or a continuation: without this row its episode count and curve
         # read as the whole of its training.
-        rows.append(
-            f"started from {escape(extra['init'])} (weights and normalizers), "
-            "so the episodes and curve here are those after it"
+        init = extra["init"]
+        start = (
+            f"continued from an earlier version of this agent ({escape(init)})"
+            if Path(init.split("@")[0].split(" ")[0]).name == name
+            else f"started from {escape(init)} (weights and normalizers)"
         )
+        rows.append(f"{start}, so the episodes and curve here are those after it")
     try:
         ev = rundir.read_json_object(directory / EVAL)
     except rundir.UnreadableFile as e:
         ev, rows = {}, [*rows, f"eval.json unreadable ({escape(str(e))})"]
     if isinstance(ev.get("success_rate"), int | float):
         rows.append(
-            f"coarse success **{ev['success_rate']:.2f}** on {_text(ev, 'episodes')} episodes "
+            f"coarse success **{ev['success_rate']:.3g}** on {_text(ev, 'episodes')} episodes "
             f"of the unmodified env (seed {_text(ev, 'seed')}; `protoge eval`)"
         )
     metrics = rundir.read_metrics(directory / rundir.METRICS)

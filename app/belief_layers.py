@@ -21,6 +21,11 @@ SUCCESS_MAP_CELLS = 5
 REACHED, MISSED = (40, 200, 90), (230, 40, 40)
 
 
+def _steps(n: float) -> str:
+    k = round(float(n))
+    return f"{k} step" if k == 1 else f"{k} steps"
+
+
 class BeliefLayers:
     def __init__(self, scene):
         self.scene = scene
@@ -53,8 +58,8 @@ class BeliefLayers:
         s_lo, s_hi = policy.steps_to_go(np.array([lo, hi]))
         return (
             f"Value of the start (seed {seed}) for each of {VALUE_MAP_CELLS}² goals: "
-            f"**yellow** {hi:.1f} (about {s_hi:.0f} steps to success) to **dark purple** {lo:.1f} "
-            f"(about {s_lo:.0f} steps; -50 means never). Rewards are -1 a step until the goal holds."
+            f"**yellow** {hi:.1f} (about {_steps(s_hi)} to success) to **dark purple** {lo:.1f} "
+            f"(about {_steps(s_lo)}; -50 means never). Rewards are -1 a step until the goal holds."
         )
 
     def show_successes(

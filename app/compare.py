@@ -42,6 +42,10 @@ class CompareView:
             f"{prefix}/label_b", f"B: {name_b}", position=(1.3, 0.75, LABEL_HEIGHT)
         )
 
+    def rename_a(self, name_a: str) -> None:
+        """Agent A changed (Inspect tab) while comparing: the label must name the one playing."""
+        self.label_a.text = f"A: {name_a}"
+
     def remove(self) -> None:
         self.bodies.remove()
         for h in (self.label_a, self.label_b, self.frame):

@@ -25,13 +25,16 @@ from threading import Lock
 
 from agent import rundir
 from agent.checkpoint import META, CheckpointError, atomic_write_json
-from agent.runstate import read_policy_meta
+from agent.goals import goal_space
+from agent.runstate import read_policy_meta, read_transfer_source
 from app.paths import REPO
 from app.train_process import train_command, train_config
 
 MAX_EPISODES = 100_000
 CANCEL_GRACE_S = 30.0  # SIGTERM, then SIGKILL if the trainer has not exited by then
 DEFAULT_AGENT = "push-objgrip-futureactual"
+#: Goal spaces an env's first agent is picked from, the paper's choice first.
+PREFERRED_SPACES = ("objgrip", "obj-0.03", "grip", "all", "obj")
 INDEX_TTL_S = 0.5  # tabs asking within this share one scan
 LOG_TAIL_BYTES = 1500
 
@@ -132,10 +135,24 @@ class Agents:
         return str(meta["env"]) if meta else "push"
 
     def default_agent(self, env: str) -> str | None:
-        names = self.names(env)
-        if DEFAULT_AGENT in names:
+        """What an env opens on: the lab's default, else the paper's method for that env
+        (OBJGRIP, Slide's epsilon Protoge, Reach's gripper goal) with futureactual, shipped
+        agents before runs; an alphabetical first pick would open Push on ALL."""
+        agents = {n: m for n, m in self.list().items() if m.get("env") == env}
+        if DEFAULT_AGENT in agents:
             return DEFAULT_AGENT
-        return names[0] if names else None
+
+        def rank(name: str) -> tuple:
+            meta = agents[name]
+            space = str(meta.get("goal_space"))
+            return (
+                name.startswith("runs/"),
+                PREFERRED_SPACES.index(space) if space in PREFERRED_SPACES else len(PREFERRED_SPACES),
+                meta.get("relabel") != "futureactual",
+                name,
+            )
+
+        return min(agents, key=rank) if agents else None
 
     def path(self, name: str) -> Path:
         if name.startswith("runs/"):
@@ -166,7 +183,8 @@ class JobManager:
         kind = "train"
         if spec.init:
             init = self.agents.path(spec.init)
-            read_policy_meta(init)  # refuse a broken source now, not in the child
+            # A broken source, or one whose dims do not fit, is refused now, not in the child.
+            read_transfer_source(init, goal_space(spec.env, spec.goal))
             extra += ["--init", str(init)]
             kind = "transfer"
         cmd = train_command(spec.env, spec.goal, spec.relabel, spec.seed, spec.preset, spec.episodes, extra)

@@ -7,6 +7,7 @@ come from files anyone can write, so they are escaped before they reach markdown
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 from collections.abc import Callable
@@ -20,6 +21,7 @@ from agent.config import PRESETS, RELABEL_STRATEGIES
 from agent.goals import ENVS, space_names
 from app.jobs import MAX_EPISODES, Agents, JobManager, JobSpec
 from app.markdown import code_block, escape
+from app.train_process import train_config
 from app.widgets import choice, on_user_update, whole_number
 
 log = logging.getLogger("protoge.lab")
@@ -85,6 +87,7 @@ class JobsPanel:
             self.unwatch_btn = gui.add_button("Stop watching")
         on_user_update(self.env, lambda _: self._env_changed())
         on_user_update(self.kind, lambda _: self._kind_changed())
+        on_user_update(self.goal, lambda _: self._refresh_sources())
         self.launch.on_click(lambda _: self._launch())
         self.cancel_btn.on_click(lambda _: self._cancel())
         self.watch_btn.on_click(lambda _: self._watch())
@@ -99,6 +102,7 @@ class JobsPanel:
         names = goal_options(choice(self.env.value, "Job env", ENVS))
         self.goal.options = names
         self.goal.value = "objgrip" if "objgrip" in names else names[0]
+        self._refresh_sources()
 
     def _kind_changed(self) -> None:
         transfer = self.kind.value == "transfer"
@@ -106,7 +110,17 @@ class JobsPanel:
         if transfer:
             self.env.value = "pushandreach"
             self._env_changed()
-            self.source.options = self.agents.names("push") or ["(none)"]
+
+    def _refresh_sources(self) -> None:
+        """Transfer sources: Push agents of the job's goal space, the only ones whose weights fit."""
+        if self.kind.value != "transfer":
+            return
+        fitting = [
+            n
+            for n, m in self.agents.list().items()
+            if m.get("env") == "push" and m.get("goal_space") == self.goal.value
+        ]
+        self.source.options = fitting or ["(none)"]
 
     def spec(self) -> JobSpec:
         """The job the widgets describe; ValueError names the first bad value."""
@@ -115,7 +129,7 @@ class JobsPanel:
             if self.source.value == "(none)":
                 raise ValueError("choose a trained Push agent to transfer from")
             init = self.source.value
-        return JobSpec(
+        spec = JobSpec(
             env=self.env.value,
             goal=self.goal.value,
             relabel=self.relabel.value,
@@ -124,13 +138,22 @@ class JobsPanel:
             seed=whole_number(self.seed.value, "seed", 0, 2**31 - 1),
             init=init,
         )
+        # A run plays whole batches of n_envs episodes: ask for what it will really train, so
+        # the job list never reads "8/1".
+        batch = train_config(spec).n_envs
+        return dataclasses.replace(spec, episodes=min(MAX_EPISODES, -(-spec.episodes // batch) * batch))
 
     def _launch(self) -> None:
         try:
             if not self.can_run_jobs:
                 raise ValueError("this lab is read-only: only its operator starts jobs")
-            name = self.jobs.launch(self.spec(), owner=self.client.client_id)
-            self.message(f"Started job **{escape(name)}**")
+            spec = self.spec()
+            name = self.jobs.launch(spec, owner=self.client.client_id)
+            asked = whole_number(self.episodes.value, "episodes", 1, MAX_EPISODES)
+            rounded = (
+                "" if spec.episodes == asked else f" ({spec.episodes} episodes: whole batches of its envs)"
+            )
+            self.message(f"Started job **{escape(name)}**{rounded}")
         except (ValueError, CheckpointError) as e:
             self.message(f"**Refused:** {escape(str(e))}")
         self.refresh()

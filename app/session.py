@@ -45,6 +45,14 @@ WATCH_EVERY_S = 2.0  # how often a watching tab looks for its job's next checkpo
 GOAL_LIMIT = 100.0  # metres: anything beyond is a typing error, refused before the range check
 
 
+VALUE_HELP = (
+    "For the current start state, the agent's value of each goal in the red range: "
+    "V(s0, g) = Q(s0, pi(s0, protoge(g)), protoge(g)). Click the map to set a goal."
+)
+#: The Protoge dims the goal line prints (OBJGRIP's 6 whole; ALL's first 6, then a note).
+GOAL_DIMS_SHOWN = 6
+
+
 class Session:
     """One browser tab. `enqueue` is the only way in from other threads."""
 
@@ -138,6 +146,7 @@ class Session:
                 visible=False,
             )
         with gui.add_folder("Goal"):
+            self.goal_md = gui.add_markdown("goal: -")  # the goal and its Protoge, kept beside messages
             self.message = gui.add_markdown("Click on the table to set a goal.")
             self.goal_vec = gui.add_vector3("Goal (x, y, z)", initial_value=(1.3, 0.75, 0.42), step=GOAL_STEP)
             self.height = gui.add_slider(
@@ -159,10 +168,7 @@ class Session:
             self.export_btn = gui.add_button("Export rollout (HTML + .viser)")
         with gui.add_folder("Value map", expand_by_default=False):
             self.value_cb = gui.add_checkbox("Show the critic's value map", initial_value=False)
-            self.value_md = gui.add_markdown(
-                "For the current start state, the agent's value of each goal in the red range: "
-                "V(s0, g) = Q(s0, pi(s0, protoge(g)), protoge(g)). Click the map to set a goal."
-            )
+            self.value_md = gui.add_markdown(VALUE_HELP)
             self.success_btn = gui.add_button("Success map: real rollouts to a 5x5 grid of goals")
             self.success_bar = gui.add_progress_bar(0.0, visible=False)
 
@@ -331,7 +337,7 @@ class Session:
         self.agent_dd.options = names or ["(none)"]
         self.agent_b_dd.options = ["(none)", *names]
         self.agent_b_dd.value = "(none)"
-        chosen = c.agent if c.agent in names else (names[0] if names else "(none)")
+        chosen = c.agent if c.agent in names else (self.agents.default_agent(c.env) or "(none)")
         self.agent_dd.value = chosen
         self.agent_name = None
         self._load_agent(chosen)
@@ -367,6 +373,8 @@ class Session:
             raise ValueError(f"agent {name} was trained on {policy.env}")
         self.policy, self.agent_name = policy, name
         self.agent_dd.value = name
+        if self.compare is not None:
+            self.compare.rename_a(name)
         self._forget_rollout()
         space = policy.space
         label = space.label() + ("" if space.name != coarse_space_name(space.env) else " (native)")
@@ -389,7 +397,6 @@ class Session:
         self.sim.reset(seed)
         self.start_seed = seed
         self._forget_rollout()
-        self._set_poses(self.sim.start_poses())
         self.result.content = f"Result: no rollout yet (start seed {seed})"
         self._show_goal()
         self._refresh_value_map()
@@ -430,12 +437,16 @@ class Session:
         self._show_goal()
 
     def _forget_rollout(self) -> None:
+        """No rollout is shown: no path, no achieved dot, and the bodies at the start state
+        (a rollout's last frame beside a new goal would read as where this goal starts)."""
         self.rollout = None
         self.rollout_b = None
-        if self.compare is not None:
-            self.compare.markers.show_path(None)
+        for markers in (self.markers, *([self.compare.markers] if self.compare is not None else [])):
+            markers.show_path(None)
+            markers.show_achieved(None)
         self.playback.clear()
-        self.markers.show_path(None)
+        if self.sim is not None and self.mj_scene is not None:
+            self._set_poses(self.sim.start_poses())
 
     def _show_goal(self) -> None:
         assert self.sim is not None
@@ -449,10 +460,11 @@ class Session:
             self.compare.markers.show_goal(b, self.sim.coarse, goal, b.protoge(goal))
         text = "goal " + np.array2string(goal, precision=3)
         if self.policy is not None and space.name != coarse_space_name(space.env):
-            text += f" → Protoge ({space.label()}) " + np.array2string(
-                fine[: min(6, fine.shape[0])], precision=3
-            )
-        self.show_message(text)
+            shown = fine[:GOAL_DIMS_SHOWN]
+            text += f" → Protoge ({space.label()}) " + np.array2string(shown, precision=3)
+            if fine.shape[0] > len(shown):
+                text += f" … ({fine.shape[0]} dims; the scene's label gives the rest)"
+        self.goal_md.content = text
 
     def _play(self) -> None:
         if self.policy is None:
@@ -584,6 +596,7 @@ class Session:
         """The start, agent or height changed: both maps were for the old one."""
         self.layers.clear()
         if not self.value_shown or self.sim is None:
+            self.value_md.content = VALUE_HELP  # no map shown: no legend of one
             return
         if self.policy is None or self.policy.critic is None:
             self.value_md.content = "No value map: no agent, or its checkpoint holds no critic."
@@ -594,11 +607,15 @@ class Session:
 
     def _set_agent_b(self, name: str) -> None:
         """Show agent B beside A (same env), or stop comparing with "(none)"."""
-        if self.compare is not None:
+        compared = self.compare is not None
+        if compared:
             self.compare.remove()
         self.compare, self.policy_b, self.name_b, self.rollout_b = None, None, None, None
         if name == "(none)" or self.sim is None:
             self.agent_b_dd.value = "(none)"
+            if compared:  # the verdict line named B
+                self._forget_rollout()
+                self.result.content = "Result: comparison stopped; press Play"
             self.client.camera.position, self.client.camera.look_at = (
                 views.DEFAULT["position"],
                 views.DEFAULT["look_at"],
@@ -615,7 +632,6 @@ class Session:
         self.client.camera.position = views.SIDE_BY_SIDE["position"]
         self.client.camera.look_at = views.SIDE_BY_SIDE["look_at"]
         self._forget_rollout()
-        self._set_poses(self.sim.start_poses())
         self.result.content = "Result: comparing; press Play"
         self._show_goal()
 

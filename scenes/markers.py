@@ -117,13 +117,21 @@ def protoge_positions(space: GoalSpace, fine_goal: np.ndarray) -> dict[str, np.n
 
 
 def protoge_readout(space: GoalSpace, fine_goal: np.ndarray) -> str:
-    """Text for the parts of a Protoge that positions cannot show (ALL's other dims)."""
+    """Text for the parts of a Protoge that positions cannot show (ALL's other dims).
+
+    ALL sets most of them to 0; naming those together keeps the label short enough to
+    read in the scene, while every non-zero part still shows its values."""
     g = np.asarray(fine_goal)
-    return "; ".join(
+    parts = [p for p in space.parts if p.name not in (OBJECT_PART, GRIPPER_PART)]
+    zero = [p.name for p in parts if not np.any(g[list(p.dims)])]
+    shown = [
         f"{p.name} = {np.array2string(g[list(p.dims)], precision=3, suppress_small=True)}"
-        for p in space.parts
-        if p.name not in (OBJECT_PART, GRIPPER_PART)
-    )
+        for p in parts
+        if p.name not in zero
+    ]
+    if zero:
+        shown.append(f"{', '.join(zero)} = 0")
+    return "; ".join(shown)
 
 
 class GoalMarkers:
@@ -216,9 +224,11 @@ class GoalMarkers:
             self.readout.text = f"Protoge ({space.label()}): " + text
             self.readout.position = tuple(np.asarray(self.goal.position) + np.array([0.0, 0.0, 0.15]))
 
-    def show_achieved(self, position: np.ndarray) -> None:
-        self.achieved.position = tuple(np.asarray(position, dtype=np.float64))
-        self.achieved.visible = True
+    def show_achieved(self, position: np.ndarray | None) -> None:
+        """The object's (Reach: the gripper's) position at the frame shown; None: no rollout."""
+        self.achieved.visible = position is not None
+        if position is not None:
+            self.achieved.position = tuple(np.asarray(position, dtype=np.float64))
 
     def show_path(self, points: np.ndarray | None) -> None:
         """Draw the object's path (T, 3) as segments; None removes it."""

@@ -115,6 +115,8 @@ def test_protoge_positions_and_readout():
     readout = protoge_readout(al, al.protoge(g))
     for part in ("object - gripper", "fingers", "rotation", "object velocity", "gripper velocity"):
         assert part in readout
+    # The non-zero part with its values; ALL's zero parts named together, so the label stays short.
+    assert readout.startswith("object - gripper = [") and readout.endswith(", finger velocity = 0")
     assert protoge_readout(og, og.protoge(g)) == ""
 
 

@@ -2,6 +2,7 @@
 
 import json
 import re
+import shutil
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -9,14 +10,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from agent.checkpoint import CheckpointError
 from app import commands as cmd
 from app.agent_card import agent_card
 from app.belief_layers import MISSED, REACHED
-from app.jobs import JobSpec, safe_child
+from app.jobs import Agents, JobSpec, safe_child
 from app.markdown import escape
 from app.server import Lab
 from app.session import Session
-from app.train_process import train_command
+from app.train_process import train_command, train_config
 from tests.conftest import TINY_ARGS, HeadlessClient, free_port, wait_for
 
 TINY = TINY_ARGS
@@ -159,21 +161,26 @@ def test_job_parameters_are_validated(lab):
     assert not lab.runs_dir.exists() or not any(lab.runs_dir.iterdir())  # nothing was started
 
 
-def test_a_crashing_job_reports_its_error(lab, tmp_path):
-    bad = tmp_path / "bad"
-    bad.mkdir()
-    (bad / "meta.json").write_text(
-        json.dumps({"format": "protoge-checkpoint/1", "tensors": {}, "sha256": "0"})
-    )
-    (bad / "weights.safetensors").write_bytes(b"junk")
-    lab.agents.checkpoints_dir = tmp_path  # the job's source checkpoint is corrupt
-    name = lab.jobs.launch(
-        JobSpec(env="pushandreach", goal="objgrip", episodes=2, init="bad", extra_args=TINY)
-    )
+def test_a_crashing_job_reports_its_error(lab):
+    # The child refuses what only it checks (here a flag the lab itself never sends).
+    bad_flag = (*TINY, "--batch-size", "0")
+    name = lab.jobs.launch(JobSpec(env="reach", goal="grip", episodes=2, extra_args=bad_flag))
     assert wait_for(lambda: {j.name: j.status for j in lab.jobs.list()}[name] == "failed", 60)
     job = {j.name: j for j in lab.jobs.list()}[name]
-    weights = (bad / "weights.safetensors").resolve()
-    assert f"{weights}: contents do not match the SHA-256 in meta.json" in job.error, job.error
+    assert "batch_size must be >= 1, got 0" in job.error, job.error
+
+
+def test_a_transfer_source_that_cannot_start_the_job_is_refused_before_it_starts(lab, tmp_path):
+    wrong_space = r"push/objgrip \(goal_dim 6\), which cannot start pushandreach/all"
+    with pytest.raises(CheckpointError, match=wrong_space):
+        lab.jobs.launch(JobSpec(env="pushandreach", goal="all", episodes=2, init="push-objgrip-futureactual"))
+    bad = tmp_path / "agents" / "bad"
+    shutil.copytree(lab.agents.checkpoints_dir / "push-objgrip-futureactual", bad)
+    (bad / "weights.safetensors").write_bytes(b"junk")
+    lab.agents.checkpoints_dir = bad.parent
+    with pytest.raises(CheckpointError, match="contents do not match the SHA-256 in meta.json"):
+        lab.jobs.launch(JobSpec(env="pushandreach", goal="objgrip", episodes=2, init="bad"))
+    assert not lab.runs_dir.exists() or not any(lab.runs_dir.iterdir())  # nothing was started
 
 
 def test_safe_child_refuses_escapes(tmp_path):
@@ -199,10 +206,11 @@ def test_jobs_panel_launches_from_the_gui_and_lists_the_new_agent(lab):
         assert "Refused" in s.message.content and "episodes" in s.message.content
         panel.episodes.value = 2
         panel.preset.value = "cpu"
-        # Keep the job tiny: the GUI launches the same JobSpec the tests build.
         spec = panel.spec()
-        assert spec.env == "reach" and spec.episodes == 2 and spec.init is None
-        name = lab.jobs.launch(JobSpec(**{**spec.__dict__, "extra_args": TINY}))
+        # A run plays whole batches of its envs: the GUI asks for the episodes it will train.
+        assert spec.env == "reach" and spec.episodes == train_config(spec).n_envs and spec.init is None
+        # Keep the job tiny: the GUI launches the same JobSpec the tests build.
+        name = lab.jobs.launch(JobSpec(**{**spec.__dict__, "episodes": 2, "extra_args": TINY}))
         assert wait_for(lambda: {j.name: j.status for j in lab.jobs.list()}.get(name) == "done", 120)
         panel.refresh()
         assert name in panel.status.content and "done" in panel.status.content
@@ -211,6 +219,11 @@ def test_jobs_panel_launches_from_the_gui_and_lists_the_new_agent(lab):
         panel._kind_changed()
         assert panel.env.value == "pushandreach" and panel.source.visible
         assert panel.spec().init == "push-objgrip-futureactual"
+        panel.goal.value = "all"  # no Push ALL agent here: nothing to offer, and a clear refusal
+        panel._refresh_sources()
+        assert list(panel.source.options) == ["(none)"]
+        panel._launch()
+        assert "Refused" in s.message.content and "choose a trained Push agent" in s.message.content
     finally:
         s.close()
 
@@ -373,6 +386,54 @@ def test_goal_region_is_drawn_where_clicks_are_accepted(lab):
     assert box_segments(np.zeros(3), np.ones(3)).shape == (12, 2, 3)
 
 
+def test_a_new_goal_shows_the_start_state_and_keeps_its_readout_beside_messages(lab):
+    s = session(lab)
+    try:
+        s.enqueue(cmd.SetGoal(np.array([1.3, 0.8, s.sim.low[2]])))
+        s.enqueue(cmd.Play())
+        s.enqueue(cmd.Seek(50))  # the rollout's last frame: the box and arm where it ended
+        s.wait_idle()
+        assert s.markers.achieved.visible
+        s.enqueue(cmd.RandomGoal())
+        s.wait_idle()
+        # Without a rollout the scene is the start of this seed, not the old episode's end.
+        assert s.rollout is None and not s.markers.achieved.visible
+        start = s.sim.start_poses()
+        for frame, pose in zip(s.mj_scene.frames, start, strict=True):
+            np.testing.assert_allclose(frame.position, pose[:3])
+        goal_text = s.goal_md.content
+        assert goal_text.startswith("goal [") and "Protoge (OBJGRIP)" in goal_text
+        s.enqueue(cmd.SetGoal(np.array([9.0, 0.8, s.sim.low[2]])))  # refused
+        s.wait_idle()
+        assert "Refused" in s.message.content and s.goal_md.content == goal_text  # the goal still shown
+        s.enqueue(cmd.LoadEnv("pushandreach"))  # another env: no dot left at the old one's place
+        s.wait_idle()
+        assert not s.markers.achieved.visible
+    finally:
+        s.close()
+
+
+def test_an_env_opens_on_the_papers_method_not_the_first_name(tmp_path, tiny_checkpoints):
+    source = tiny_checkpoints / "push-objgrip-futureactual"
+    agents_dir = tmp_path / "agents"
+    for name, space, relabel in (
+        ("push-all-futureactual", "all", "futureactual"),
+        ("push-obj-futureactual", "obj", "futureactual"),
+        ("push-objgrip-future", "objgrip", "future"),
+    ):
+        shutil.copytree(source, agents_dir / name)
+        meta = json.loads((agents_dir / name / "meta.json").read_text())
+        (agents_dir / name / "meta.json").write_text(
+            json.dumps({**meta, "goal_space": space, "relabel": relabel})
+        )
+    shutil.copytree(source, tmp_path / "runs" / "mine" / "checkpoint")
+    agents = Agents(tmp_path / "runs", agents_dir)
+    assert agents.default_agent("push") == "push-objgrip-future"  # OBJGRIP first, shipped before runs
+    shutil.copytree(source, agents_dir / "push-objgrip-futureactual")
+    assert agents.default_agent("push") == "push-objgrip-futureactual"  # the lab's default
+    assert agents.default_agent("slide") is None
+
+
 def test_compare_two_agents_side_by_side_and_evaluate_both(lab):
     s = session(lab)
     try:
@@ -388,6 +449,13 @@ def test_compare_two_agents_side_by_side_and_evaluate_both(lab):
         word = "success" if s.rollout.final_success else "failure"
         assert f"A {word} · B {word}" in s.result.content
         assert "B: push-objgrip-futureactual" in s.compare.label_b.text
+        # Agent A changed in Inspect while comparing: the label names the agent now playing.
+        shutil.copytree(
+            lab.agents.checkpoints_dir / "push-objgrip-futureactual", lab.runs_dir / "other" / "checkpoint"
+        )
+        s.enqueue(cmd.LoadAgent("runs/other"))
+        s.wait_idle()
+        assert s.compare.label_a.text == "A: runs/other"
         s.enqueue(cmd.Evaluate(4))
         s.wait_idle()
         assert wait_for(lambda: s.last_evaluation is not None, 60)
@@ -397,6 +465,7 @@ def test_compare_two_agents_side_by_side_and_evaluate_both(lab):
         s.enqueue(cmd.SetAgentB("(none)"))
         s.wait_idle()
         assert s.compare is None and s.rollout_b is None
+        assert "B" not in s.result.content  # no verdict naming the agent just removed
         s.enqueue(cmd.SetAgentB("pushandreach-all-futureactual"))  # another env's agent
         s.wait_idle()
         assert "Refused" in s.message.content and s.compare is None
@@ -529,6 +598,13 @@ def test_a_transfer_agents_card_says_what_it_started_from():
     assert f"started from {escape('checkpoints/push-objgrip-futureactual')}" in card.markdown
     meta["config"]["extra"] = {}  # trained from scratch: no such row
     assert "started from" not in agent_card(d.name, d, meta).markdown
+    # A continuation of a shipped agent names itself as its start: say so, not "started from".
+    own = "checkpoints/pushandreach-objgrip-futureactual@494b265"
+    meta["config"]["extra"] = {"init": own}
+    card = agent_card(d.name, d, meta).markdown
+    assert f"continued from an earlier version of this agent ({escape(own)})" in card
+    assert "started from" not in card
+    assert "coarse success **0.945** on 200 episodes" in card  # the eval.json's 3 digits, not 0.94
 
 
 def test_text_from_an_agents_files_reaches_the_page_inert(lab, tiny_checkpoints):
