@@ -445,6 +445,7 @@ class Session:
             markers.show_path(None)
             markers.show_achieved(None)
         self.playback.clear()
+        self.scrub.value = 0
         if self.sim is not None and self.mj_scene is not None:
             self._set_poses(self.sim.start_poses())
 

@@ -119,18 +119,18 @@ def protoge_positions(space: GoalSpace, fine_goal: np.ndarray) -> dict[str, np.n
 def protoge_readout(space: GoalSpace, fine_goal: np.ndarray) -> str:
     """Text for the parts of a Protoge that positions cannot show (ALL's other dims).
 
-    ALL sets most of them to 0; naming those together keeps the label short enough to
-    read in the scene, while every non-zero part still shows its values."""
+    ALL sets most of them to 0 (fingers, rotation, velocities); counting those keeps the
+    label short enough to read in the scene, while every non-zero part shows its values."""
     g = np.asarray(fine_goal)
     parts = [p for p in space.parts if p.name not in (OBJECT_PART, GRIPPER_PART)]
-    zero = [p.name for p in parts if not np.any(g[list(p.dims)])]
+    zero = [p for p in parts if not np.any(g[list(p.dims)])]
     shown = [
         f"{p.name} = {np.array2string(g[list(p.dims)], precision=3, suppress_small=True)}"
         for p in parts
-        if p.name not in zero
+        if p not in zero
     ]
     if zero:
-        shown.append(f"{', '.join(zero)} = 0")
+        shown.append(f"the other {sum(len(p.dims) for p in zero)} dims = 0")
     return "; ".join(shown)
 
 

@@ -113,10 +113,10 @@ def test_protoge_positions_and_readout():
     np.testing.assert_allclose(pos["object"], g)
     np.testing.assert_allclose(pos["gripper"], g + [0, 0, 0.05])
     readout = protoge_readout(al, al.protoge(g))
-    for part in ("object - gripper", "fingers", "rotation", "object velocity", "gripper velocity"):
-        assert part in readout
-    # The non-zero part with its values; ALL's zero parts named together, so the label stays short.
-    assert readout.startswith("object - gripper = [") and readout.endswith(", finger velocity = 0")
+    # The non-zero part with its values; ALL's zero parts counted, so the label stays short.
+    assert readout.startswith("object - gripper = [") and "-0.05" in readout
+    zero_dims = al.dim - 9  # all but the object, gripper and object - gripper parts
+    assert readout.endswith(f"; the other {zero_dims} dims = 0")
     assert protoge_readout(og, og.protoge(g)) == ""
 
 
@@ -148,7 +148,8 @@ def test_markers_sit_at_the_goal_and_the_protoge():
         np.testing.assert_allclose(m.ghost_object.wxyz, (1, 0, 0, 0))  # upright
         ys = sorted(f.position[1] for f in m.ghost_fingers)
         np.testing.assert_allclose(ys, [g[1] - 0.025, g[1] + 0.025])  # PickAndPlace's finger opening
-        assert "rotation" in m.readout.text and "object velocity" in m.readout.text
+        # PickAndPlace's Protoge opens the fingers: a non-zero part keeps its values in the label.
+        assert "fingers = [0.025 0.025]" in m.readout.text and m.readout.text.endswith("dims = 0")
         m.show_goal(space, goal_space("push", "obj"), g, space.protoge(g))
         assert not m.ghost_object.visible  # OBJGRIP says nothing about the rest of the state
         reach = goal_space("reach", "grip")

@@ -397,7 +397,7 @@ def test_a_new_goal_shows_the_start_state_and_keeps_its_readout_beside_messages(
         s.enqueue(cmd.RandomGoal())
         s.wait_idle()
         # Without a rollout the scene is the start of this seed, not the old episode's end.
-        assert s.rollout is None and not s.markers.achieved.visible
+        assert s.rollout is None and not s.markers.achieved.visible and s.scrub.value == 0
         start = s.sim.start_poses()
         for frame, pose in zip(s.mj_scene.frames, start, strict=True):
             np.testing.assert_allclose(frame.position, pose[:3])
