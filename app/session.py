@@ -413,18 +413,25 @@ class Session:
         self._goal_changed()
 
     def _click_goal(self, c: cmd.ClickGoal) -> None:
+        """The goal is where the click's ray meets the drawn goal plane (the table, or
+        PickAndPlace's plane at the chosen height): where the user saw the pointer."""
         assert self.sim is not None
-        z0 = float(self.sim.region_low[2])
+        z0 = self._layer_height()
         if abs(c.direction[2]) < 1e-9 or (z0 - c.origin[2]) / c.direction[2] <= 0:
             raise GoalError("click the table, not the sky")
         p = c.origin + (z0 - c.origin[2]) / c.direction[2] * c.direction
-        p[2] = self._layer_height()
+        p[2] = z0
         self._set_goal(p)
 
     def _set_height(self, c: cmd.SetHeight) -> None:
+        """PickAndPlace: the plane the next click lands on, and the current goal lifted to it."""
         self.click_height = c.height
         self.region.show_height(c.height)
         self._refresh_value_map()
+        if self.sim is not None and self.sim.env_name == "pickandplace":
+            lifted = self.sim.coarse.lead_point(self.sim.goal).copy()
+            lifted[2] = self._layer_height()
+            self._set_goal(lifted)
 
     def _random_goal(self) -> None:
         assert self.sim is not None

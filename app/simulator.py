@@ -15,9 +15,10 @@ from agent.goals import coarse_space_name, goal_space
 from agent.policy import Policy
 from scenes.convert import body_poses
 
-#: The goal widget's step (m), and how far a typed value may sit from an axis the env fixes.
-GOAL_STEP = 0.01
-FIXED_AXIS_SNAP = GOAL_STEP / 2
+GOAL_STEP = 0.001  # the goal fields show millimetres: 0.425, not 0.42
+#: A coordinate the env never varies (Push's table height), typed to two decimals, still
+#: means that height.
+FIXED_AXIS_SNAP = 0.005
 
 
 class GoalError(ValueError):
@@ -69,8 +70,8 @@ class Simulator:
             raise GoalError(f"goal needs {self.coarse.dim} numbers, got {g.shape[0]}")
         if not np.all(np.isfinite(g)):
             raise GoalError("goal must be finite numbers")
-        # An axis the env never varies (Push and Slide goals sit at the table's height) is
-        # typed to the widget's two decimals: within half a step it means that height.
+        # An axis the env never varies (Push and Slide goals sit at the table's height)
+        # typed to two decimals (0.42 for 0.4247) means that height.
         fixed = (self.high - self.low < 1e-9) & (np.abs(g - self.low) <= FIXED_AXIS_SNAP)
         g = np.where(fixed, self.low, g)
         tol = 1e-6

@@ -377,9 +377,15 @@ def test_goal_region_is_drawn_where_clicks_are_accepted(lab):
         region = {h.name: h for h in s.region._handles}
         assert region["/region/goal_range"].points.shape == (12, 2, 3)  # a volume above the table
         assert s.region.plane.position[2] == pytest.approx(s.sim.low[2] + 0.002 + 0.3)
+        assert s.sim.goal[2] == pytest.approx(s.sim.low[2] + 0.3)  # the height lifts the current goal
         s._on_scene_click(SimpleNamespace(ray_origin=(1.34, 0.75, 2.0), ray_direction=(0.0, 0.0, -1.0)))
         s.wait_idle()
         assert s.sim.goal[2] == pytest.approx(s.sim.low[2] + 0.3)  # the click lands on the plane's height
+        z = s.sim.low[2] + 0.3
+        s._on_scene_click(SimpleNamespace(ray_origin=(1.34, 0.2, 2.0), ray_direction=(0.0, 0.5, -1.0)))
+        s.wait_idle()
+        # An oblique click lands where its ray meets the drawn plane, not the table below it.
+        np.testing.assert_allclose(s.sim.goal, [1.34, 0.2 + 0.5 * (2.0 - z), z])
     finally:
         s.close()
     assert rectangle_segments(np.zeros(3), np.ones(3), 0.0).shape == (4, 2, 3)
