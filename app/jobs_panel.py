@@ -30,6 +30,15 @@ CURVE_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd")
 CURVE_SCALES = {"x": uplot.Scale(time=False), "y": uplot.Scale(auto=False, range=(0.0, 1.0))}
 
 
+def short_name(name: str, width: int = 40) -> str:
+    """A job's name for the curve legend: its start and its end (the seed and time stamp that
+    tell two jobs of one config apart), not just the first `width` characters."""
+    if len(name) <= width:
+        return name
+    tail = width // 2
+    return f"{name[: width - tail - 1]}…{name[-tail:]}"
+
+
 def goal_options(env: str) -> list[str]:
     """The goal spaces a job may ask for, with the paper's epsilon for `obj-<eps>`."""
     return [s.replace("obj-<eps>", "obj-0.03") for s in space_names(env)]
@@ -59,7 +68,7 @@ class JobsPanel:
         self._last_key: object = None
         self.closed = threading.Event()
         gui = client.gui
-        with gui.add_folder("Jobs", expand_by_default=False):
+        with gui.add_folder("Jobs"):  # the Train tab's only content: open, not an empty-looking tab
             if not can_run_jobs:
                 gui.add_markdown("This lab is read-only: jobs are started and stopped by its operator.")
             self.kind = gui.add_dropdown("Kind", options=["train", "transfer"], initial_value="train")
@@ -212,6 +221,8 @@ class JobsPanel:
             for j in jobs[-8:]
             if j.status == "failed" and j.error
         ]
+        shown = ([j for j in jobs if j.status == "running"] or jobs)[-1]
+        rows.append(f"\nThe bar below: **{escape(shown.name)}** ({escape(shown.status)})")
         self.status.content = "\n".join(rows) + ("\n\n" + "\n\n".join(errors[-2:]) if errors else "")
         done = {j.name for j in jobs if j.status == "done"}
         if done - self._done:
@@ -219,7 +230,6 @@ class JobsPanel:
         self._done = done
         running = [j for j in jobs if j.status == "running"]
         self.cancel_dd.options = [j.name for j in running] or ["(none)"]
-        shown = running[0] if running else jobs[-1]
         self.bar.visible = True
         self.bar.value = 100.0 * shown.fraction
         self._update_curve([j for j in jobs if j.metrics][-4:])
@@ -236,7 +246,7 @@ class JobsPanel:
             lookup = {m["episodes"]: m["test_success"] for m in j.metrics}
             ys.append(np.array([lookup.get(x, np.nan) for x in xs], dtype=np.float64))
         series = [uplot.Series(label="episodes")] + [
-            uplot.Series(label=j.name[:40], stroke=CURVE_COLORS[i % 4], width=2, spanGaps=True)
+            uplot.Series(label=short_name(j.name), stroke=CURVE_COLORS[i % 4], width=2, spanGaps=True)
             for i, j in enumerate(jobs)
         ]
         if mark is not None and mark[0] in [j.name for j in jobs]:

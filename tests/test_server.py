@@ -214,7 +214,10 @@ def test_jobs_panel_launches_from_the_gui_and_lists_the_new_agent(lab):
         assert wait_for(lambda: {j.name: j.status for j in lab.jobs.list()}.get(name) == "done", 120)
         panel.refresh()
         assert name in panel.status.content and "done" in panel.status.content
+        assert f"The bar below: **{escape(name)}** (done)" in panel.status.content
         assert panel.curve.visible
+        legend = panel.curve.series[1]["label"]  # long names keep their seed and time stamp
+        assert len(legend) <= 40 and legend.endswith(name[-20:])
         panel.kind.value = "transfer"
         panel._kind_changed()
         assert panel.env.value == "pushandreach" and panel.source.visible
