@@ -49,6 +49,9 @@ VALUE_HELP = (
     "For the current start state, the agent's value of each goal in the red range: "
     "V(s0, g) = Q(s0, pi(s0, protoge(g)), protoge(g)). Click the map to set a goal."
 )
+#: A click whose ray meets the goal plane this far (m) from the goal range's centre went past
+#: the table (towards the horizon): no goal the user meant.
+FAR_CLICK_M = 2.0
 #: The Protoge dims the goal line prints (OBJGRIP's 6 whole; ALL's first 6, then a note).
 GOAL_DIMS_SHOWN = 6
 
@@ -295,7 +298,7 @@ class Session:
             cmd.Reset: lambda c: self._reset(c.seed),
             cmd.Play: lambda c: self._play(),
             cmd.Pause: lambda c: self.playback.pause(),
-            cmd.Step: lambda c: self._show_frame(self.playback.step()),
+            cmd.Step: lambda c: self._step(),
             cmd.Seek: lambda c: self._seek(c.frame),
             cmd.SetSpeed: lambda c: setattr(self.playback, "speed", c.speed),
             cmd.RefreshAgents: lambda c: self._refresh_agents(),
@@ -421,6 +424,9 @@ class Session:
             raise GoalError("click the table, not the sky")
         p = c.origin + (z0 - c.origin[2]) / c.direction[2] * c.direction
         p[2] = z0
+        centre = (self.sim.region_low + self.sim.region_high) / 2
+        if np.linalg.norm(p[:2] - centre[:2]) > FAR_CLICK_M:  # past the table: the horizon, not a goal
+            raise GoalError("click the table, not the sky")
         self._set_goal(p)
 
     def _set_height(self, c: cmd.SetHeight) -> None:
@@ -487,6 +493,11 @@ class Session:
             self.playback.load(len(self.rollout.success))
             self._show_frame(0)
         self.playback.play()
+
+    def _step(self) -> None:
+        if self.rollout is None:
+            raise ValueError("no rollout to step through yet: press Play (Pause, then Step, walks it)")
+        self._show_frame(self.playback.step())
 
     def _seek(self, frame: int) -> None:
         if self.rollout is not None and frame != self.playback.frame:

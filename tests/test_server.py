@@ -101,6 +101,14 @@ def test_scene_click_sets_a_goal_on_the_table(lab):
         s._on_scene_click(SimpleNamespace(ray_origin=(1.3, 0.75, 2.0), ray_direction=(0.0, 0.0, 1.0)))
         s.wait_idle()
         assert "Refused" in s.message.content and "sky" in s.message.content
+        s.enqueue(cmd.SetGoal(np.array([1.3, 0.75, z])))
+        # Just above the horizon the ray meets the table's plane kilometres away: the sky, too.
+        s._on_scene_click(SimpleNamespace(ray_origin=(0.0, 0.75, 2.0), ray_direction=(1.0, 0.0, -0.001)))
+        s.wait_idle()
+        assert "sky" in s.message.content and s.sim.goal[0] == 1.3
+        s.enqueue(cmd.Step())  # no rollout yet: say what to do
+        s.wait_idle()
+        assert "no rollout to step through yet: press Play" in s.message.content
     finally:
         s.close()
 
