@@ -99,9 +99,12 @@ def write_tensor_dir(directory: Path, tensors: dict[str, np.ndarray], meta: dict
 
 
 def swap_in(new: Path, directory: Path) -> None:
-    """Put the finished directory `new` in place of `directory` (see the module docstring)."""
+    """Put the finished directory `new` in place of `directory` (see the module docstring).
+
+    An `.old` beside a live directory is a finished swap's leftover; without one it is the
+    live copy itself (a crash came between the renames), so it goes only once `new` is in."""
     old = directory.with_name(directory.name + ".old")
-    if old.exists():
+    if old.exists() and directory.exists():
         shutil.rmtree(old)
     if directory.exists():
         os.replace(directory, old)
@@ -143,7 +146,8 @@ def resolve_checkpoint(path: Path) -> Path:
         if (candidate / META).is_file():
             return candidate
         old = candidate.with_name(candidate.name + ".old")
-        if not candidate.exists() and (old / META).is_file():
+        # A symlinked `.old` is not a swap's leftover: never read through it (a link out).
+        if not candidate.exists() and not old.is_symlink() and (old / META).is_file():
             return old
     if not path.exists():
         raise CheckpointError(f"{path}: no such file or directory")

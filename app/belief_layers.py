@@ -8,6 +8,7 @@ the tab clears them whenever one of those changes.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -22,7 +23,10 @@ REACHED, MISSED = (40, 200, 90), (230, 40, 40)
 
 
 def _steps(n: float) -> str:
-    k = round(float(n))
+    """A legend's steps to success; at the value floor (-50) the estimate is infinite: never."""
+    if not math.isfinite(n):
+        return "never"
+    k = int(float(n) + 0.5)
     return f"{k} step" if k == 1 else f"{k} steps"
 
 

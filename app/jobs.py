@@ -99,7 +99,7 @@ def _agent_names(root: Path) -> list[str]:
     out = set()
     for n in names:
         live = n.removesuffix(".old")
-        if live == n or (live not in names and (root / n / META).is_file()):
+        if live == n or (live not in names and not (root / n).is_symlink() and (root / n / META).is_file()):
             out.add(live)
         elif live not in names:
             out.add(n)  # a run that merely ends in .old

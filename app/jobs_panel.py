@@ -58,7 +58,7 @@ class JobsPanel:
         self.client = client
         self.jobs = jobs
         self.agents = agents
-        self.message = message
+        self._tab_message = message
         self.on_new_agents = on_new_agents
         self.can_run_jobs = can_run_jobs
         self.on_watch = on_watch
@@ -80,6 +80,7 @@ class JobsPanel:
             self.seed = gui.add_number("Seed", initial_value=0, min=0, max=2**31 - 1, step=1)
             self.source = gui.add_dropdown("Transfer from", options=["(none)"], visible=False)
             self.launch = gui.add_button("Launch job", disabled=not can_run_jobs)
+            self.note = gui.add_markdown("")  # what the last button here did, where it was pressed
             self.status = gui.add_markdown("No jobs yet.")
             self.bar = gui.add_progress_bar(0.0, visible=False)
             self.curve = gui.add_uplot(
@@ -106,6 +107,11 @@ class JobsPanel:
 
     def start(self) -> None:
         self.thread.start()
+
+    def message(self, text: str) -> None:
+        """Say it in this tab (the user pressed a button here) and in the Inspect tab's line."""
+        self.note.content = text
+        self._tab_message(text)
 
     def _env_changed(self) -> None:
         names = goal_options(choice(self.env.value, "Job env", ENVS))
@@ -150,7 +156,8 @@ class JobsPanel:
         # A run plays whole batches of n_envs episodes: ask for what it will really train, so
         # the job list never reads "8/1".
         batch = train_config(spec).n_envs
-        return dataclasses.replace(spec, episodes=min(MAX_EPISODES, -(-spec.episodes // batch) * batch))
+        whole = min(-(-spec.episodes // batch), MAX_EPISODES // batch) * batch
+        return dataclasses.replace(spec, episodes=whole)
 
     def _launch(self) -> None:
         try:

@@ -45,6 +45,7 @@ WATCH_EVERY_S = 2.0  # how often a watching tab looks for its job's next checkpo
 GOAL_LIMIT = 100.0  # metres: anything beyond is a typing error, refused before the range check
 
 
+GOAL_HINT = "Click on the table to set a goal."
 VALUE_HELP = (
     "For the current start state, the agent's value of each goal in the red range: "
     "V(s0, g) = Q(s0, pi(s0, protoge(g)), protoge(g)). Click the map to set a goal."
@@ -150,7 +151,7 @@ class Session:
             )
         with gui.add_folder("Goal"):
             self.goal_md = gui.add_markdown("goal: -")  # the goal and its Protoge, kept beside messages
-            self.message = gui.add_markdown("Click on the table to set a goal.")
+            self.message = gui.add_markdown(GOAL_HINT)
             self.goal_vec = gui.add_vector3("Goal (x, y, z)", initial_value=(1.3, 0.75, 0.42), step=GOAL_STEP)
             self.height = gui.add_slider(
                 "Height (PickAndPlace)", min=0.0, max=0.45, step=0.01, initial_value=0.0, visible=False
@@ -323,6 +324,7 @@ class Session:
     def _load_env(self, c: cmd.LoadEnv) -> None:
         if self.sim is not None:
             self.sim.close()
+            self.sim = None  # nothing below may step the closed env
         scene = self.scenes.get(c.env)
         self._set_agent_b("(none)")  # B was of the old env; the rollout goes with the reset below
         if self.mj_scene is not None:
@@ -446,6 +448,7 @@ class Session:
 
     def _goal_changed(self) -> None:
         self._forget_rollout()
+        self.show_message(GOAL_HINT)  # a refusal before this goal is no longer news
         self.result.content = "Result: goal changed; press Play"
         self._show_goal()
 

@@ -212,6 +212,7 @@ def test_jobs_panel_launches_from_the_gui_and_lists_the_new_agent(lab):
         panel.episodes.value = 10**9
         panel._launch()
         assert "Refused" in s.message.content and "episodes" in s.message.content
+        assert panel.note.content == s.message.content  # said where the button was pressed, too
         panel.episodes.value = 2
         panel.preset.value = "cpu"
         spec = panel.spec()
@@ -423,6 +424,9 @@ def test_a_new_goal_shows_the_start_state_and_keeps_its_readout_beside_messages(
         s.enqueue(cmd.SetGoal(np.array([9.0, 0.8, s.sim.low[2]])))  # refused
         s.wait_idle()
         assert "Refused" in s.message.content and s.goal_md.content == goal_text  # the goal still shown
+        s.enqueue(cmd.SetGoal(np.array([1.3, 0.8, s.sim.low[2]])))
+        s.wait_idle()
+        assert "Refused" not in s.message.content  # a good goal clears the old refusal
         s.enqueue(cmd.LoadEnv("pushandreach"))  # another env: no dot left at the old one's place
         s.wait_idle()
         assert not s.markers.achieved.visible
@@ -482,7 +486,7 @@ def test_compare_two_agents_side_by_side_and_evaluate_both(lab):
         s.enqueue(cmd.SetAgentB("(none)"))
         s.wait_idle()
         assert s.compare is None and s.rollout_b is None
-        assert "B" not in s.result.content  # no verdict naming the agent just removed
+        assert s.result.content == "Result: comparison stopped; press Play"  # no verdict naming B
         s.enqueue(cmd.SetAgentB("pushandreach-all-futureactual"))  # another env's agent
         s.wait_idle()
         assert "Refused" in s.message.content and s.compare is None

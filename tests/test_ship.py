@@ -1,6 +1,7 @@
 """`protoge ship`: a run becomes a self-contained agent, or nothing changes."""
 
 import json
+import shutil
 
 import pytest
 
@@ -77,6 +78,12 @@ def test_a_crash_between_the_swaps_renames_leaves_an_agent_the_lab_and_the_next_
     shipping.ship(run, into, episodes=2)
     (into / NAME).rename(into / f"{NAME}.old")  # what a crash after `live -> old` leaves
     assert list(Agents(tmp_path / "none", into).list()) == [NAME]
+    shutil.copytree(into / f"{NAME}.old", tmp_path / "elsewhere")
+    (into / "evil.old").symlink_to(tmp_path / "elsewhere")  # a link out, not a swap's leftover
+    assert list(Agents(tmp_path / "none", into).list()) == [NAME]
+    with pytest.raises(ckpt.CheckpointError, match="evil: no such file or directory"):
+        ckpt.resolve_checkpoint(into / "evil")  # the fallback to `.old` does not follow the link
+    (into / "evil.old").unlink()
     with pytest.raises(shipping.ShipError, match=f"{NAME}.old already holds an agent"):
         shipping.ship(run, into, episodes=2)
     shipping.ship(run, into, episodes=2, replace=True)
@@ -102,7 +109,7 @@ def test_a_damaged_eval_json_does_not_block_its_own_repair(run, tmp_path):
     assert json.loads((into / NAME / shipping.EVAL).read_text())["episodes"] == 2
 
 
-def test_a_killed_ships_build_is_swept_and_a_running_one_is_waited_for(run, tmp_path):
+def test_a_killed_ships_build_is_swept_and_a_concurrent_ship_is_refused(run, tmp_path):
     import fcntl
     import os
 

@@ -52,3 +52,11 @@ def test_the_shipped_push_agents_values_rank_goals_as_its_rollouts_do(start):
     rho = rank_correlation(vm.values, -steps)
     assert rho > 0, (rho, vm.values.round(1), steps)
     sim.close()
+
+
+def test_the_legend_says_never_at_the_value_floor():
+    from app.belief_layers import _steps
+
+    # Policy.value clips at -50, where steps to go is infinite: the legend must not crash.
+    assert _steps(float("inf")) == "never"
+    assert _steps(1.0) == "1 step" and _steps(2.5) == "3 steps"
