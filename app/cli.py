@@ -232,7 +232,11 @@ def _ship(args: argparse.Namespace) -> int:
             progress=progress,
         )
     if not result["curve_points"]:
-        print(f"warning: {args.run} has no metrics.jsonl: the agent ships without a curve", file=sys.stderr)
+        print(
+            f"warning: {args.run} has no evaluations up to its checkpoint in metrics.jsonl: "
+            "the agent ships without a curve",
+            file=sys.stderr,
+        )
     print(json.dumps(result))
     return 0
 

@@ -480,7 +480,7 @@ class Session:
             shown = fine[:GOAL_DIMS_SHOWN]
             text += f" → Protoge ({space.label()}) " + np.array2string(shown, precision=3)
             if fine.shape[0] > len(shown):
-                text += f" … ({fine.shape[0]} dims; the scene's label gives the rest)"
+                text += f" … ({fine.shape[0]} dims; the scene draws the rest)"
         self.goal_md.content = text
 
     def _play(self) -> None:

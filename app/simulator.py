@@ -70,8 +70,6 @@ class Simulator:
             raise GoalError(f"goal needs {self.coarse.dim} numbers, got {g.shape[0]}")
         if not np.all(np.isfinite(g)):
             raise GoalError("goal must be finite numbers")
-        # An axis the env never varies (Push and Slide goals sit at the table's height)
-        # typed to two decimals (0.42 for 0.4247) means that height.
         fixed = (self.high - self.low < 1e-9) & (np.abs(g - self.low) <= FIXED_AXIS_SNAP)
         g = np.where(fixed, self.low, g)
         tol = 1e-6
