@@ -228,14 +228,14 @@ class JobsPanel:
             for j in jobs[-8:]
             if j.status == "failed" and j.error
         ]
-        shown = ([j for j in jobs if j.status == "running"] or jobs)[-1]
+        running = [j for j in jobs if j.status == "running"]
+        shown = (running or jobs)[-1]  # what the bar follows: the newest running job, else the last
         rows.append(f"\nThe bar below: **{escape(shown.name)}** ({escape(shown.status)})")
         self.status.content = "\n".join(rows) + ("\n\n" + "\n\n".join(errors[-2:]) if errors else "")
         done = {j.name for j in jobs if j.status == "done"}
         if done - self._done:
             self.on_new_agents()
         self._done = done
-        running = [j for j in jobs if j.status == "running"]
         self.cancel_dd.options = [j.name for j in running] or ["(none)"]
         self.bar.visible = True
         self.bar.value = 100.0 * shown.fraction
