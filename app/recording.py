@@ -11,6 +11,7 @@ client with the recording inside, which any browser plays with no server.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from html import escape
 
 import numpy as np
 import viser
@@ -41,6 +42,21 @@ class Recording:
     html: str
 
 
+def verdict(rollout: Rollout) -> str:
+    """How the rollout ended, in the coarse goal space the env itself scores.
+
+    The exported page has no lab around it to say this, so the label carries it.
+    """
+    word = "success" if rollout.final_success else "failure"
+    distance = float(np.linalg.norm(rollout.achieved[-1] - rollout.goal))
+    return f"{word}, {distance:.3f} m from the goal (seed {rollout.seed})"
+
+
+def _titled(html: str, title: str) -> str:
+    """viser's client page is titled "Viser"; a downloaded file should say what it plays."""
+    return html.replace("<title>Viser</title>", f"<title>{escape(title)}</title>", 1)
+
+
 def record(env_scene: EnvScene, coarse: GoalSpace, a: Recorded, b: Recorded | None = None) -> Recording:
     """Record `a` (and `b` beside it, as the lab's Compare shows it) frame by frame."""
     with guarded_viser(AccessPolicy(new_token(), loopback=True)):
@@ -61,10 +77,12 @@ def record(env_scene: EnvScene, coarse: GoalSpace, a: Recorded, b: Recorded | No
         second = None
         if b is not None:
             second = CompareView(scene, env_scene, a.name, b.name)
+            second.label_a.text = f"{a.name}: {verdict(a.rollout)}"
+            second.label_b.text = f"{b.name}: {verdict(b.rollout)}"
             second.markers.show_goal(b.space, coarse, goal, b.space.protoge(goal))
             second.markers.show_path(b.rollout.object_path)
         else:
-            scene.add_label("/label_a", a.name, position=(1.3, 0.75, 1.25))
+            scene.add_label("/label_a", f"{a.name}: {verdict(a.rollout)}", position=(1.3, 0.75, 1.25))
         to_file, to_html = server.get_scene_serializer(), server.get_scene_serializer()
         frames = len(a.rollout.success)
         for k in range(frames):
@@ -76,6 +94,7 @@ def record(env_scene: EnvScene, coarse: GoalSpace, a: Recorded, b: Recorded | No
                     second.markers.show_achieved(b.rollout.object_path[k])
             for s in (to_file, to_html):
                 s.insert_sleep(HOLD_END_S if k == frames - 1 else 1.0 / FPS)
-        return Recording(to_file.serialize(), to_html.as_html())
+        title = f"ProtoGE: {a.name}" + (f" vs {b.name}" if b is not None else f", {verdict(a.rollout)}")
+        return Recording(to_file.serialize(), _titled(to_html.as_html(), title))
     finally:
         server.stop()

@@ -344,9 +344,11 @@ class Session:
         self.agent_b_dd.value = "(none)"
         chosen = c.agent if c.agent in names else (self.agents.default_agent(c.env) or "(none)")
         self.agent_dd.value = chosen
-        self.agent_name = None
-        self._load_agent(chosen)
+        # The old env's agent goes first, so the start state is set with no agent and the
+        # value map (when shown) is drawn once, for the new agent, not once per step here.
+        self.policy, self.agent_name = None, None
         self._reset(self.start_seed, force=True)
+        self._load_agent(chosen)
 
     def _show_card(self, name: str, policy: Policy) -> None:
         card = agent_card(name, self.agents.path(name), policy.meta)

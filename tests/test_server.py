@@ -526,9 +526,42 @@ def test_export_offers_the_rollout_as_html_and_viser_files(lab):
         assert names == [f"protoge-push-seed0-compare.{ext}" for ext in ("html", "viser")]
         html = s.client.downloads[names[0]].decode()
         assert "__VISER_EMBED_DATA__" in html and html.rstrip().endswith("</html>")
+        # The file says what it plays (viser's page is titled "Viser").
+        a = "push-objgrip-futureactual"
+        assert f"<title>ProtoGE: A: {a} vs B: {a}</title>" in html
         assert len(s.client.downloads[names[1]]) > 10_000  # meshes and 51 frames of poses
     finally:
         s.close()
+
+
+def test_an_env_switch_draws_the_shown_value_map_once_for_the_new_agent(lab):
+    s = session(lab)
+    try:
+        s.enqueue(cmd.ShowValueMap(True))
+        s.wait_idle()
+        drawn = []
+        show = s.layers.show_values
+        s.layers.show_values = lambda policy, *a: drawn.append(policy) or show(policy, *a)
+        s.enqueue(cmd.LoadEnv("pushandreach", None))
+        s.wait_idle()
+        assert [p.env for p in drawn] == ["pushandreach"], "one map, of the new env's agent"
+        assert s.layers.value_layer is not None and s.agent_name == "pushandreach-all-futureactual"
+    finally:
+        s.close()
+
+
+def test_an_exported_rollout_states_its_verdict_in_the_coarse_space():
+    from app.recording import verdict
+    from app.simulator import Rollout
+
+    def rollout(end: list[float], success: bool) -> Rollout:
+        achieved = np.array([[1.0, 0.7, 0.42], end])
+        return Rollout(
+            np.zeros((2, 1, 7)), achieved, achieved, np.array([False, success]), np.array([1.3, 0.7, 0.42]), 5
+        )
+
+    assert verdict(rollout([1.3, 0.73, 0.42], True)) == "success, 0.030 m from the goal (seed 5)"
+    assert verdict(rollout([1.0, 0.7, 0.42], False)) == "failure, 0.300 m from the goal (seed 5)"
 
 
 def test_the_agent_card_shows_what_the_agent_is(lab):
