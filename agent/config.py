@@ -125,6 +125,11 @@ class TrainConfig:
     """Collect the next episodes in a second thread while the learner trains (same ratio)."""
     threads: int = 0
     """torch intra-op threads (0: leave torch's default)."""
+    concurrent_actor: bool = False
+    """Take the actor's step on a second thread while the critic takes its own, against the
+    critic as it was before this update (as OpenAI baselines' HER does, whose two gradients
+    come from one set of parameters): two cores busy with one barrier per update, where two
+    OpenMP threads meet at every kernel (agent/ddpg.py)."""
     device: str = "cpu"
     extra: dict[str, Any] = field(default_factory=dict)
     """Free-form notes carried into config.json (e.g. the transfer source)."""

@@ -8,6 +8,8 @@ turns them into floats when it logs.
 from __future__ import annotations
 
 import copy
+import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
@@ -77,7 +79,7 @@ class DDPG:
         return torch.split(t, [o, g, a, 1, o], dim=1)
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
-        return learn(self, *self.to_tensors(batch))
+        return learn(self, *self.to_tensors(batch), concurrent=self.cfg.concurrent_actor)
 
     def polyak_update(self) -> None:
         polyak_update(self)
@@ -146,42 +148,74 @@ def setup_learning(learner) -> None:
     }
 
 
-def learn(learner, obs, goal, act, reward, next_obs) -> dict[str, torch.Tensor]:
+def learn(learner, obs, goal, act, reward, next_obs, concurrent: bool = False) -> dict[str, torch.Tensor]:
     """One DDPG step: target, critic loss, actor loss, polyak every `target_every` steps.
 
     `learner` is a DDPG with (B, dim) tensors or an agent.packed_ddpg.PackedDDPG with
     (K, B, dim): every mean runs over the batch axis, and a pack's K losses are summed
     before the gradient, which gives each member exactly its own.
+
+    `concurrent` (`cfg.concurrent_actor`): the actor's step runs on the actor thread beside
+    the critic's, through a frozen copy of the critic as it was before its step. The two
+    steps touch disjoint parameters, so the result does not depend on how the threads
+    are scheduled: a run stays deterministic and resumes bit for bit.
     """
     reward = reward.squeeze(-1)
-    dt, w, cfg = learner.compute_dtype, learner.working, learner.cfg
+    dt, w = learner.compute_dtype, learner.working
     x = learner.inputs(obs, goal).to(dt)
     x_next = learner.inputs(next_obs, goal).to(dt)
+    if concurrent:
+        pending = _actor_thread().submit(_actor_step, learner, x, w["critic"].frozen())
+        try:
+            critic_loss, q = _critic_step(learner, x, x_next, act.to(dt), reward)
+        finally:
+            actor_loss = pending.result()  # joined even when the critic's step failed
+    else:
+        critic_loss, q = _critic_step(learner, x, x_next, act.to(dt), reward)
+        # The actor's loss flows through the freshly stepped critic.
+        actor_loss = _actor_step(learner, x, w["critic"].get())
+    learner.updates += 1
+    if learner.updates % learner.cfg.target_every == 0:
+        learner.polyak_update()
+    return {"critic_loss": critic_loss, "actor_loss": actor_loss, "q": q}
 
+
+def _critic_step(learner, x, x_next, act, reward) -> tuple[torch.Tensor, torch.Tensor]:
+    w, cfg = learner.working, learner.cfg
     with torch.no_grad():
         a_next = learner.actor_target.apply_params(w["actor_target"].get(), x_next)
         next_q = learner.critic_target.apply_params(w["critic_target"].get(), x_next, a_next).float()
         target = (reward + cfg.gamma * next_q).clamp(learner.q_min, 0.0)
-
-    q = learner.critic.apply_params(w["critic"].get(), x, act.to(dt)).float()
+    q = learner.critic.apply_params(w["critic"].get(), x, act).float()
     critic_loss = (q - target).pow(2).mean(dim=-1)
     w["critic"].step(critic_loss.sum(), learner.critic_opt)
+    return critic_loss.detach(), q.detach().mean(dim=-1)
 
-    # The actor's loss flows through the freshly stepped critic; its gradient is
-    # taken with respect to the actor's parameters only.
+
+def _actor_step(learner, x, critic_params: list[torch.Tensor]) -> torch.Tensor:
+    """The actor's step through `critic_params`; its gradient is taken with respect to the
+    actor's parameters only."""
+    w, cfg = learner.working, learner.cfg
     pi = learner.actor.apply_params(w["actor"].get(), x)
-    q_pi = learner.critic.apply_params(w["critic"].get(), x, pi).float()
+    q_pi = learner.critic.apply_params(critic_params, x, pi).float()
     actor_loss = -q_pi.mean(dim=-1) + cfg.action_l2 * pi.float().pow(2).mean(dim=(-2, -1))
     w["actor"].step(actor_loss.sum(), learner.actor_opt)
+    return actor_loss.detach()
 
-    learner.updates += 1
-    if learner.updates % cfg.target_every == 0:
-        learner.polyak_update()
-    return {
-        "critic_loss": critic_loss.detach(),
-        "actor_loss": actor_loss.detach(),
-        "q": q.detach().mean(dim=-1),
-    }
+
+_ACTOR_THREAD: ThreadPoolExecutor | None = None
+_ACTOR_THREAD_LOCK = threading.Lock()
+
+
+def _actor_thread() -> ThreadPoolExecutor:
+    """One worker per process, started on first use with this thread's torch thread count
+    (OpenMP's count is per thread: a new thread would start at the machine's core count)."""
+    global _ACTOR_THREAD
+    with _ACTOR_THREAD_LOCK:
+        if _ACTOR_THREAD is None:
+            n = torch.get_num_threads()
+            _ACTOR_THREAD = ThreadPoolExecutor(1, "actor", initializer=torch.set_num_threads, initargs=(n,))
+        return _ACTOR_THREAD
 
 
 @torch.no_grad()

@@ -37,6 +37,7 @@ class WorkingParams:
         self._copies = [(w, m) for w, m in zip(self.params, self.masters, strict=True) if w is not m]
         self._versions = self._master_versions()
         self._grads: list[torch.Tensor] | None = None
+        self._frozen: list[torch.Tensor] | None = None
 
     def _master_versions(self) -> list[int]:
         return [m._version for _, m in self._copies]
@@ -56,6 +57,17 @@ class WorkingParams:
         if self._copies:
             torch._foreach_copy_([w for w, _ in self._copies], [m for _, m in self._copies])
             self._versions = self._master_versions()
+
+    @torch.no_grad()
+    def frozen(self) -> list[torch.Tensor]:
+        """A copy of the working tensors now, which no later step changes: what a thread
+        computes with while another steps these parameters (they change in place)."""
+        current = self.get()
+        if self._frozen is None:
+            self._frozen = [p.detach().clone() for p in current]
+        else:
+            torch._foreach_copy_(self._frozen, current)
+        return self._frozen
 
     def step(self, loss: torch.Tensor, opt: torch.optim.Optimizer) -> None:
         """Gradients of `loss` into the masters' `.grad`, one `opt` step, fresh copies.

@@ -6,8 +6,9 @@ Two OpenMP threads wait for each other at every parallel region; when another pr
 takes part of one core, the thread that lost its core holds the other back. This runs
 the real training loop (`protoge train --preset cpu`, FetchPush, OBJGRIP-fa) for a fixed
 wall time in each arrangement and reads the transitions and gradient steps it managed
-from its `progress.json`. The competitor is a pure-Python busy loop (one core).
-Run it on an otherwise idle 2-core machine.
+from its `progress.json`. The competitor is a pure-Python busy loop (one core), and
+with `--second-run` also a second cpu-preset run on one thread (what a sweep of two
+workers puts beside each run). Run it on an otherwise idle 2-core machine.
 """
 
 from __future__ import annotations
@@ -29,29 +30,48 @@ from bench.results import publish  # noqa: E402
 BUSY = "while True: pass"
 
 
-#: (label, torch threads, overlap, extra environment): the arrangements compared.
+#: (label, torch threads, extra train flags, extra environment): the arrangements compared.
 ARRANGEMENTS = (
-    ("1 thread", 1, False, {}),
-    ("2 threads", 2, False, {}),
-    ("2 threads, OMP_WAIT_POLICY=PASSIVE", 2, False, {"OMP_WAIT_POLICY": "PASSIVE"}),
+    ("1 thread", 1, (), {}),
+    ("2 threads", 2, (), {}),
+    ("2 threads, OMP_WAIT_POLICY=PASSIVE", 2, (), {"OMP_WAIT_POLICY": "PASSIVE"}),
     # libgomp (torch's OpenMP here) spins 300,000 times at a barrier before it sleeps; a
     # shorter spin covers the gaps between back-to-back kernels alone but yields the core
     # soon when the other thread has been descheduled.
-    ("2 threads, GOMP_SPINCOUNT=10000", 2, False, {"GOMP_SPINCOUNT": "10000"}),
-    ("2 threads, GOMP_SPINCOUNT=1000", 2, False, {"GOMP_SPINCOUNT": "1000"}),
-    ("1 thread + collector thread (--overlap true)", 1, True, {}),
+    ("2 threads, GOMP_SPINCOUNT=10000", 2, (), {"GOMP_SPINCOUNT": "10000"}),
+    ("2 threads, GOMP_SPINCOUNT=1000", 2, (), {"GOMP_SPINCOUNT": "1000"}),
+    ("1 thread + collector thread (--overlap true)", 1, ("--overlap", "true"), {}),
+    # The actor's and the critic's steps on a thread each, one join per update.
+    ("1 thread + actor thread (--concurrent-actor true)", 1, ("--concurrent-actor", "true"), {}),
 )
 
 
-def train_for(seconds: float, threads: int, overlap: bool, env: dict, busy: bool) -> dict[str, float]:
+#: What runs beside the measured run. A second run is what a sweep of two workers, or a lab
+#: job beside a terminal run, puts there: it learns, collects and evaluates, not just spins.
+COMPETITORS = ("none", "one busy core", "a second run (1 thread)")
+
+
+def _train_cmd(run: Path, threads: int, flags: tuple[str, ...] = ()) -> list[str]:
+    return [sys.executable, "-m", "app.cli", "train", "--env", "push", "--goal", "objgrip",
+            "--preset", "cpu", "--episodes", "100000", "--eval-every", "100000",
+            "--threads", str(threads), *flags, "--no-progress", "--out", str(run)]  # fmt: skip
+
+
+def train_for(seconds: float, threads: int, flags: tuple[str, ...], env: dict, competitor: str) -> dict:
     """Start a cpu-preset run, let it train `seconds` past its warm-up, read its counters."""
     with tempfile.TemporaryDirectory() as d:
         run = Path(d) / "run"
-        cmd = [sys.executable, "-m", "app.cli", "train", "--env", "push", "--goal", "objgrip",
-               "--preset", "cpu", "--episodes", "100000", "--eval-every", "100000",
-               "--threads", str(threads), "--overlap", str(overlap).lower(),
-               "--no-progress", "--out", str(run)]  # fmt: skip
-        competitor = subprocess.Popen([sys.executable, "-c", BUSY]) if busy else None
+        cmd = _train_cmd(run, threads, flags)
+        rival = {
+            "none": None,
+            "one busy core": [sys.executable, "-c", BUSY],
+            "a second run (1 thread)": _train_cmd(Path(d) / "rival", 1, ("--seed", "1")),
+        }[competitor]
+        competitor_proc = (
+            subprocess.Popen(rival, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            if rival
+            else None
+        )
         child = subprocess.Popen(
             cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, **env}
         )
@@ -62,8 +82,9 @@ def train_for(seconds: float, threads: int, overlap: bool, env: dict, busy: bool
         finally:
             child.terminate()
             child.wait(30)
-            if competitor is not None:
-                competitor.kill()
+            if competitor_proc is not None:
+                competitor_proc.kill()
+                competitor_proc.wait(30)
         span = max(end["wall_s"] - start["wall_s"], 1e-9)
         return {
             "updates_per_s": (end["updates"] - start["updates"]) / span,
@@ -131,6 +152,9 @@ def main() -> None:
     p.add_argument("--no-write", action="store_true")
     p.add_argument("--arithmetic-only", action="store_true", help="only the 1-vs-2-thread numbers check")
     p.add_argument(
+        "--second-run", action="store_true", help="also measure beside a second training run (1 thread)"
+    )
+    p.add_argument(
         "--only", action="append", default=[], metavar="LABEL", help="only this arrangement (repeatable)"
     )
     args = p.parse_args()
@@ -145,12 +169,14 @@ def main() -> None:
     if args.only and not args.no_write:
         p.error("--only measures part of the table: add --no-write (RESULTS keeps the full one)")
     chosen = [a for a in ARRANGEMENTS if not args.only or a[0] in args.only]
-    for label, threads, overlap, env in chosen:
-        for busy in (False, True):
-            rows[(label, busy)] = train_for(args.seconds, threads, overlap, env, busy)
-            print(label, busy, rows[(label, busy)], flush=True)
+    competitors = COMPETITORS if args.second_run else COMPETITORS[:2]
+    for label, threads, flags, env in chosen:
+        for competitor in competitors:
+            rows[(label, competitor)] = train_for(args.seconds, threads, flags, env, competitor)
+            print(label, competitor, rows[(label, competitor)], flush=True)
     lines = [
         f"`python bench/contention.py --seconds {args.seconds:g}"
+        + (" --second-run" if args.second_run else "")
         + "".join(f" --only '{t}'" for t in args.only)
         + f"` on {os.cpu_count()} cores "
         "(the cpu preset on FetchPush, OBJGRIP-fa, progress.json counters after warm-up):",
@@ -158,11 +184,11 @@ def main() -> None:
         "| arrangement | competitor | gradient steps/s | transitions/s | vs. alone | vs. best alone |",
         "|---|---|---|---|---|---|",
     ]
-    best = max(r["updates_per_s"] for (_, busy), r in rows.items() if not busy)
-    for (label, busy), r in rows.items():
-        ratio = r["updates_per_s"] / rows[(label, False)]["updates_per_s"]
+    best = max(r["updates_per_s"] for (_, competitor), r in rows.items() if competitor == "none")
+    for (label, competitor), r in rows.items():
+        ratio = r["updates_per_s"] / rows[(label, "none")]["updates_per_s"]
         lines.append(
-            f"| {label} | {'one busy core' if busy else 'none'} | {r['updates_per_s']:.1f} | "
+            f"| {label} | {competitor} | {r['updates_per_s']:.1f} | "
             f"{r['transitions_per_s']:.0f} | {ratio:.2f} | {r['updates_per_s'] / best:.2f} |"
         )
     lines += ["", *thread_arithmetic()]

@@ -70,14 +70,19 @@ def test_checkpoint_round_trip_gives_the_same_actions(trained_run):
         np.testing.assert_array_equal(policy(obs), a_agent)
 
 
-@pytest.mark.parametrize(("overlap", "amp"), [(False, "none"), (True, "none"), (False, "bf16")])
-def test_resume_equals_an_uninterrupted_run(tmp_path, overlap, amp):
-    # bf16 also checks that the learner's bf16 weight copies follow the loaded checkpoint.
-    straight = Trainer(tiny(episodes=12, overlap=overlap, amp=amp), tmp_path / "a")
+@pytest.mark.parametrize(
+    ("overlap", "amp", "concurrent"),
+    [(False, "none", False), (True, "none", False), (False, "bf16", False), (False, "bf16", True)],
+)
+def test_resume_equals_an_uninterrupted_run(tmp_path, overlap, amp, concurrent):
+    # bf16 also checks that the learner's bf16 weight copies follow the loaded checkpoint;
+    # the concurrent actor, that its frozen critic copy is taken from the loaded one.
+    kw = dict(overlap=overlap, amp=amp, concurrent_actor=concurrent)
+    straight = Trainer(tiny(episodes=12, **kw), tmp_path / "a")
     straight.run()
-    first = Trainer(tiny(episodes=4, overlap=overlap, amp=amp), tmp_path / "b")
+    first = Trainer(tiny(episodes=4, **kw), tmp_path / "b")
     first.run()
-    second = Trainer(tiny(episodes=12, overlap=overlap, amp=amp), tmp_path / "b")
+    second = Trainer(tiny(episodes=12, **kw), tmp_path / "b")
     second.load_resume()
     assert second.episodes == 4 and second.agent.updates == first.agent.updates
     second.run()
