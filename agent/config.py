@@ -125,11 +125,10 @@ class TrainConfig:
     """Collect the next episodes in a second thread while the learner trains (same ratio)."""
     threads: int = 0
     """torch intra-op threads (0: leave torch's default)."""
-    concurrent_actor: bool = False
-    """Take the actor's step on a second thread while the critic takes its own, against the
-    critic as it was before this update (as OpenAI baselines' HER does, whose two gradients
-    come from one set of parameters): two cores busy with one barrier per update, where two
-    OpenMP threads meet at every kernel (agent/ddpg.py)."""
+    actor_thread: bool = False
+    """Take each actor step on a second thread while this one takes the next critic step:
+    two cores busy with one hand-over per update, where two OpenMP threads meet at every
+    kernel. The arithmetic is one thread's (agent/ddpg.py, `Pipeline`)."""
     device: str = "cpu"
     extra: dict[str, Any] = field(default_factory=dict)
     """Free-form notes carried into config.json (e.g. the transfer source)."""
@@ -175,6 +174,10 @@ class TrainConfig:
         if unknown:
             raise ValueError(f"config has unknown fields: {', '.join(sorted(unknown))}")
         return cls(**d)
+
+
+#: Fields that change how a run computes, not what it learns: a resumed run may take new ones.
+EXECUTION_FIELDS = ("threads", "device", "actor_thread")
 
 
 def paper(env: str = "push", **overrides: Any) -> TrainConfig:

@@ -7,9 +7,11 @@ turns them into floats when it logs.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 import torch
@@ -54,6 +56,7 @@ class DDPG:
         self.goal_norm = goal_norm
         setup_learning(self)
         self.updates = 0
+        self._pipeline: Pipeline | None = None
         self.input_norm = acting.InputNorm(obs_norm, goal_norm, cfg.clip_obs, self.device)
 
     # -- inputs and acting (agent.acting: the one path every caller acts through) --
@@ -79,7 +82,22 @@ class DDPG:
         return torch.split(t, [o, g, a, 1, o], dim=1)
 
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
-        return learn(self, *self.to_tensors(batch), concurrent=self.cfg.concurrent_actor)
+        """One update; inside `pipelined()` its actor step may still be running on return."""
+        return learn(self, *self.to_tensors(batch), pipeline=self._pipeline)
+
+    @contextlib.contextmanager
+    def pipelined(self) -> Iterator[None]:
+        """Updates in this block hand their actor steps to the actor thread when
+        `cfg.actor_thread` is set; on exit every one of them has finished."""
+        if not self.cfg.actor_thread or self._pipeline is not None:
+            yield
+            return
+        self._pipeline = Pipeline()
+        try:
+            yield
+        finally:
+            pipeline, self._pipeline = self._pipeline, None
+            pipeline.drain()
 
     def polyak_update(self) -> None:
         polyak_update(self)
@@ -148,39 +166,38 @@ def setup_learning(learner) -> None:
     }
 
 
-def learn(learner, obs, goal, act, reward, next_obs, concurrent: bool = False) -> dict[str, torch.Tensor]:
+def learn(
+    learner, obs, goal, act, reward, next_obs, pipeline: Pipeline | None = None
+) -> dict[str, torch.Tensor]:
     """One DDPG step: target, critic loss, actor loss, polyak every `target_every` steps.
 
     `learner` is a DDPG with (B, dim) tensors or an agent.packed_ddpg.PackedDDPG with
     (K, B, dim): every mean runs over the batch axis, and a pack's K losses are summed
     before the gradient, which gives each member exactly its own.
 
-    `concurrent` (`cfg.concurrent_actor`): the actor's step runs on the actor thread beside
-    the critic's, through a frozen copy of the critic as it was before its step. The two
-    steps touch disjoint parameters, so the result does not depend on how the threads
-    are scheduled: a run stays deterministic and resumes bit for bit.
+    With a `pipeline` the actor's step is handed to its thread and runs beside the next
+    update's critic step (see `Pipeline`); its loss tensor is filled in when it is done.
     """
     reward = reward.squeeze(-1)
     dt, w = learner.compute_dtype, learner.working
     x = learner.inputs(obs, goal).to(dt)
     x_next = learner.inputs(next_obs, goal).to(dt)
-    if concurrent:
-        pending = _actor_thread().submit(_actor_step, learner, x, w["critic"].frozen())
-        try:
-            critic_loss, q = _critic_step(learner, x, x_next, act.to(dt), reward)
-        finally:
-            actor_loss = pending.result()  # joined even when the critic's step failed
-    else:
-        critic_loss, q = _critic_step(learner, x, x_next, act.to(dt), reward)
+    critic_loss, q = _critic_step(learner, x, x_next, act.to(dt), reward)
+    if pipeline is None:
         # The actor's loss flows through the freshly stepped critic.
         actor_loss = _actor_step(learner, x, w["critic"].get())
+    else:
+        actor_loss = pipeline.hand_over(learner, x)
     learner.updates += 1
     if learner.updates % learner.cfg.target_every == 0:
+        if pipeline is not None:
+            pipeline.drain()  # the polyak step reads the online actor
         learner.polyak_update()
     return {"critic_loss": critic_loss, "actor_loss": actor_loss, "q": q}
 
 
 def _critic_step(learner, x, x_next, act, reward) -> tuple[torch.Tensor, torch.Tensor]:
+    """Reads the target nets and the critic, writes the critic: never the online actor."""
     w, cfg = learner.working, learner.cfg
     with torch.no_grad():
         a_next = learner.actor_target.apply_params(w["actor_target"].get(), x_next)
@@ -201,6 +218,36 @@ def _actor_step(learner, x, critic_params: list[torch.Tensor]) -> torch.Tensor:
     actor_loss = -q_pi.mean(dim=-1) + cfg.action_l2 * pi.float().pow(2).mean(dim=(-2, -1))
     w["actor"].step(actor_loss.sum(), learner.actor_opt)
     return actor_loss.detach()
+
+
+class Pipeline:
+    """A burst of updates whose actor steps run on a second thread (`cfg.actor_thread`).
+
+    Update t's critic step needs only the critic and the target nets, never the online
+    actor, so it can run while update t-1's actor step is still going, provided that
+    step reads a copy of the critic as critic step t-1 left it. Each update therefore
+    waits for the previous actor step, copies the critic, and hands its own actor step
+    over. The two threads then touch disjoint tensors and each op runs on one thread as
+    before: the arithmetic is the sequential update's bit for bit, whatever the
+    scheduling. Anything that reads the actor (acting, polyak, checkpoints) comes after
+    `drain`, which the `pipelined` context runs on exit.
+    """
+
+    def __init__(self) -> None:
+        self._pending: Future | None = None
+
+    def hand_over(self, learner, x: torch.Tensor) -> torch.Tensor:
+        self.drain()  # the last actor step read the critic copy overwritten next
+        critic = learner.working["critic"].frozen()
+        loss = torch.empty(())  # a DDPG's actor loss (packs do not pipeline)
+        self._pending = _actor_thread().submit(lambda: loss.copy_(_actor_step(learner, x, critic)))
+        return loss
+
+    def drain(self) -> None:
+        """Wait for the actor step in flight (and raise its error, if it failed)."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()
 
 
 _ACTOR_THREAD: ThreadPoolExecutor | None = None

@@ -159,11 +159,12 @@ class Trainer:
         """Gradient steps for `transitions` new transitions, at the configured ratio."""
         cfg = self.cfg
         self.update_credit += transitions / cfg.transitions_per_update
-        while self.update_credit >= 1.0:
-            self.update_credit -= 1.0
-            batch = sample_batch(self.buffer, cfg.batch_size, cfg.mix, self.space, self.rng)
-            self.reached += reached_by_source(batch.reward, self.batch_sources)
-            metrics_acc.append(self.agent.update(batch))
+        with self.agent.pipelined():  # `cfg.actor_thread`; every step is done after the block
+            while self.update_credit >= 1.0:
+                self.update_credit -= 1.0
+                batch = sample_batch(self.buffer, cfg.batch_size, cfg.mix, self.space, self.rng)
+                self.reached += reached_by_source(batch.reward, self.batch_sources)
+                metrics_acc.append(self.agent.update(batch))
 
     def _rollout(
         self,

@@ -12,7 +12,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from agent.config import PRESETS, RELABEL_STRATEGIES, TrainConfig, preset
+from agent.config import EXECUTION_FIELDS, PRESETS, RELABEL_STRATEGIES, TrainConfig, preset
 
 #: What a new run is when its flag is left out.
 NEW_RUN: dict[str, Any] = {
@@ -26,7 +26,7 @@ OVERRIDABLE = [f for f in dataclasses.fields(TrainConfig) if f.name not in (*NEW
 #: What `--resume` may change: where and how fast the run trains, never what it learns
 #: (a changed field would make the continued run neither the old experiment nor a new one,
 #: and shape-bearing ones such as n_envs do not fit the saved state at all).
-RESUME_OVERRIDABLE = ("threads", "device")
+RESUME_OVERRIDABLE = EXECUTION_FIELDS
 
 
 class _Parser(argparse.ArgumentParser):

@@ -30,7 +30,7 @@ from typing import Any
 
 from agent import checkpoint as ckpt
 from agent import rundir, runstate
-from agent.config import TrainConfig, type_need
+from agent.config import EXECUTION_FIELDS, TrainConfig, type_need
 from app.paths import REPO
 from app.train_process import resume_command, train_command, train_config
 
@@ -77,7 +77,9 @@ class RunSpec:
         """A run that exists must be the one the spec asks for, up to its budget.
 
         `--resume` continues with the run's own config.json, so a spec edited in any other
-        field (an override, the preset) would silently not apply: refuse it instead.
+        field (an override, the preset) would silently not apply: refuse it instead. Fields
+        that only change how fast it computes (threads, the actor thread) do not count: a
+        run from before the preset took them goes on as it was.
         """
         if not runstate.has_resume(self.run_dir):
             return
@@ -85,7 +87,8 @@ class RunSpec:
         differ = [
             f"{f.name}: run has {getattr(saved, f.name)!r}, spec {getattr(wanted, f.name)!r}"
             for f in dataclasses.fields(TrainConfig)
-            if f.name not in ("episodes", "extra") and getattr(saved, f.name) != getattr(wanted, f.name)
+            if f.name not in ("episodes", "extra", *EXECUTION_FIELDS)
+            and getattr(saved, f.name) != getattr(wanted, f.name)
         ]
         if differ:
             raise ValueError(

@@ -41,8 +41,8 @@ ARRANGEMENTS = (
     ("2 threads, GOMP_SPINCOUNT=10000", 2, (), {"GOMP_SPINCOUNT": "10000"}),
     ("2 threads, GOMP_SPINCOUNT=1000", 2, (), {"GOMP_SPINCOUNT": "1000"}),
     ("1 thread + collector thread (--overlap true)", 1, ("--overlap", "true"), {}),
-    # The actor's and the critic's steps on a thread each, one join per update.
-    ("1 thread + actor thread (--concurrent-actor true)", 1, ("--concurrent-actor", "true"), {}),
+    # Each actor step on a second thread beside the next critic step: one hand-over per update.
+    ("1 thread + actor thread (--actor-thread true)", 1, ("--actor-thread", "true"), {}),
 )
 
 

@@ -71,13 +71,13 @@ def test_checkpoint_round_trip_gives_the_same_actions(trained_run):
 
 
 @pytest.mark.parametrize(
-    ("overlap", "amp", "concurrent"),
+    ("overlap", "amp", "actor_thread"),
     [(False, "none", False), (True, "none", False), (False, "bf16", False), (False, "bf16", True)],
 )
-def test_resume_equals_an_uninterrupted_run(tmp_path, overlap, amp, concurrent):
+def test_resume_equals_an_uninterrupted_run(tmp_path, overlap, amp, actor_thread):
     # bf16 also checks that the learner's bf16 weight copies follow the loaded checkpoint;
-    # the concurrent actor, that its frozen critic copy is taken from the loaded one.
-    kw = dict(overlap=overlap, amp=amp, concurrent_actor=concurrent)
+    # the actor thread, that its copy of the critic is taken from the loaded one.
+    kw = dict(overlap=overlap, amp=amp, actor_thread=actor_thread)
     straight = Trainer(tiny(episodes=12, **kw), tmp_path / "a")
     straight.run()
     first = Trainer(tiny(episodes=4, **kw), tmp_path / "b")

@@ -105,6 +105,10 @@ def test_a_spec_edited_beyond_its_budget_is_refused_for_existing_runs(tmp_path):
     (tmp_path / "edited.json").write_text(json.dumps(spec))
     with pytest.raises(ValueError, match=r"exists with another config \(hidden: run has 16, spec 32\)"):
         load_spec(tmp_path / "edited.json")
+    # How fast it computes is not what it learns: those fields may differ (the run keeps its own).
+    spec["groups"][0]["overrides"].update(hidden=16, threads=2, actor_thread=True)
+    (tmp_path / "edited.json").write_text(json.dumps(spec))
+    assert load_spec(tmp_path / "edited.json")
 
 
 def _final_metrics(out):
