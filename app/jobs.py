@@ -179,7 +179,9 @@ class JobManager:
     def launch(self, spec: JobSpec, owner: object = None) -> str:
         """Start a job, or refuse with the reason; the job limit holds under any concurrency."""
         spec.validate()
-        extra = ["--threads", "1", *spec.extra_args]
+        # One thread each: a lab's jobs share the machine with the server, a browser and each
+        # other, where one thread keeps its speed and two fall over (RESULTS, contention).
+        extra = ["--threads", "1", "--actor-thread", "false", *spec.extra_args]
         kind = "train"
         if spec.init:
             init = self.agents.path(spec.init)

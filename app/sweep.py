@@ -19,6 +19,7 @@ launch the same command: results are the same.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import json
 import os
@@ -62,11 +63,14 @@ class RunSpec:
         """Validates names and overrides before anything runs."""
         return train_config(self, self.overrides)
 
-    def command(self) -> list[str]:
+    def command(self, shared: bool = False) -> list[str]:
+        """`shared`: other runs of the sweep train at the same time, so each keeps to one
+        thread (the actor thread is for a run that has the cores to itself)."""
         d = self.run_dir
+        execution = ["--actor-thread", "false"] if shared else []
         if runstate.has_resume(d):
-            return resume_command(d, self.episodes)  # a spec's larger budget grows a run
-        extra = ["--out", str(d)]
+            return [*resume_command(d, self.episodes), *execution]  # a larger budget grows a run
+        extra = ["--out", str(d), *execution]
         for k, v in self.overrides.items():
             extra += ["--" + k.replace("_", "-"), str(v)]
         if self.init:
@@ -270,13 +274,13 @@ def load_spec(path: Path) -> list[list[RunSpec]]:
     return groups
 
 
-def _run_local(run: RunSpec) -> dict[str, Any]:
+def _run_local(run: RunSpec, shared: bool = False) -> dict[str, Any]:
     if run.done():
         return {"run": run.name, "status": "done (skipped)"}
     run.run_dir.parent.mkdir(parents=True, exist_ok=True)
     with open(run.run_dir.parent / f"{run.name}.log", "ab") as log:
         env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE"}
-        code = subprocess.call(run.command(), stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env)
+        code = subprocess.call(run.command(shared), stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env)
     return {"run": run.name, "status": "done" if code == 0 else f"failed (exit {code})"}
 
 
@@ -291,7 +295,7 @@ def run_sweep(
     if backend == "local":
         with ThreadPoolExecutor(workers) as pool:
             for runs in groups:
-                for r in pool.map(_run_local, runs):
+                for r in pool.map(functools.partial(_run_local, shared=workers > 1), runs):
                     print(json.dumps(r), flush=True)
                     results.append(r)
         return results
@@ -308,7 +312,7 @@ def run_sweep(
         )
         remote = ray.remote(num_cpus=1)(_run_local)
         for runs in groups:
-            for r in ray.get([remote.remote(r) for r in runs]):
+            for r in ray.get([remote.remote(r, shared=True) for r in runs]):
                 print(json.dumps(r), flush=True)
                 results.append(r)
         return results

@@ -31,16 +31,17 @@ BUSY = "while True: pass"
 
 
 #: (label, torch threads, extra train flags, extra environment): the arrangements compared.
+OFF = ("--actor-thread", "false")  # named, so that a preset's default cannot change a row
 ARRANGEMENTS = (
-    ("1 thread", 1, (), {}),
-    ("2 threads", 2, (), {}),
-    ("2 threads, OMP_WAIT_POLICY=PASSIVE", 2, (), {"OMP_WAIT_POLICY": "PASSIVE"}),
+    ("1 thread", 1, OFF, {}),
+    ("2 threads", 2, OFF, {}),
+    ("2 threads, OMP_WAIT_POLICY=PASSIVE", 2, OFF, {"OMP_WAIT_POLICY": "PASSIVE"}),
     # libgomp (torch's OpenMP here) spins 300,000 times at a barrier before it sleeps; a
     # shorter spin covers the gaps between back-to-back kernels alone but yields the core
     # soon when the other thread has been descheduled.
-    ("2 threads, GOMP_SPINCOUNT=10000", 2, (), {"GOMP_SPINCOUNT": "10000"}),
-    ("2 threads, GOMP_SPINCOUNT=1000", 2, (), {"GOMP_SPINCOUNT": "1000"}),
-    ("1 thread + collector thread (--overlap true)", 1, ("--overlap", "true"), {}),
+    ("2 threads, GOMP_SPINCOUNT=10000", 2, OFF, {"GOMP_SPINCOUNT": "10000"}),
+    ("2 threads, GOMP_SPINCOUNT=1000", 2, OFF, {"GOMP_SPINCOUNT": "1000"}),
+    ("1 thread + collector thread (--overlap true)", 1, ("--overlap", "true", *OFF), {}),
     # Each actor step on a second thread beside the next critic step: one hand-over per update.
     ("1 thread + actor thread (--actor-thread true)", 1, ("--actor-thread", "true"), {}),
 )
@@ -65,7 +66,7 @@ def train_for(seconds: float, threads: int, flags: tuple[str, ...], env: dict, c
         rival = {
             "none": None,
             "one busy core": [sys.executable, "-c", BUSY],
-            "a second run (1 thread)": _train_cmd(Path(d) / "rival", 1, ("--seed", "1")),
+            "a second run (1 thread)": _train_cmd(Path(d) / "rival", 1, ("--seed", "1", *OFF)),
         }[competitor]
         competitor_proc = (
             subprocess.Popen(rival, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

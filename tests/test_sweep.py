@@ -233,3 +233,18 @@ def test_a_started_transfer_goes_on_when_its_source_is_gone(tmp_path):
     (tmp_path / "t.json").write_text(json.dumps(spec))
     with pytest.raises(ValueError, match="'init' .* is not a checkpoint"):
         load_spec(tmp_path / "t.json")
+
+
+def test_runs_that_share_the_machine_keep_to_one_thread(tmp_path):
+    """Two workers, or Ray: each run leaves the actor thread off (the cores are the runs')."""
+    out = tmp_path / "shared"
+    (fresh,) = load_spec(write_spec(tmp_path, out, seeds=(0,), episodes=2))[0]
+    assert "--actor-thread" not in fresh.command()
+    new = fresh.command(shared=True)
+    assert new[new.index("--actor-thread") + 1] == "false"
+    run_sweep([[fresh]], "local", workers=1)
+    (grown,) = load_spec(write_spec(tmp_path, out, seeds=(0,), episodes=4))[0]
+    resumed = grown.command(shared=True)
+    assert "--resume" in resumed and resumed[resumed.index("--actor-thread") + 1] == "false"
+    # ...and `--resume` takes it: the flag is an execution field, not a change to the run.
+    assert run_sweep([[grown]], "local", workers=2)[0]["status"] == "done"
