@@ -7,8 +7,9 @@ A spec is JSON:
                  "relabel": ["future", "futureactual"], "seed": [0, 1],
                  "preset": "cpu", "episodes": 1500, "overrides": {"eval_every": 50}}]}
 
-Each value may be a list (the grid's axes) or a single value. Groups run in order,
-so a later group may `init` from a run of an earlier one (transfer). Every run is the
+Each value may be a list (the grid's axes) or a single value. Runs start in the
+spec's order; a group with an `init` (transfer) starts only when every run before it
+has finished, so it may start from a run of an earlier group. Every run is the
 ordinary `protoge train` in a child process with its own run directory; a run that
 is already done is skipped and a stopped one continues with `--resume`, so running a
 sweep again finishes it; raising a spec's `episodes` and running it again grows its
@@ -24,7 +25,7 @@ import itertools
 import json
 import os
 import subprocess
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -284,6 +285,15 @@ def _run_local(run: RunSpec, shared: bool = False) -> dict[str, Any]:
     return {"run": run.name, "status": "done" if code == 0 else f"failed (exit {code})"}
 
 
+def _report(futures: list[Future]) -> list[dict[str, Any]]:
+    """Each run's result, printed in the spec's order as they finish."""
+    out = []
+    for f in futures:
+        out.append(f.result())
+        print(json.dumps(out[-1]), flush=True)
+    return out
+
+
 def run_sweep(
     groups: list[list[RunSpec]],
     backend: str = "local",
@@ -293,11 +303,18 @@ def run_sweep(
     workers = workers or max(1, (os.cpu_count() or 1))
     results: list[dict[str, Any]] = []
     if backend == "local":
+        # A worker that finishes goes on to the next group's runs, so groups of 3 seeds on 2
+        # workers leave no core idle; only a group that starts from a checkpoint (`init`,
+        # perhaps an earlier group's run) waits for every run before it.
+        run = functools.partial(_run_local, shared=workers > 1)
         with ThreadPoolExecutor(workers) as pool:
+            pending: list[Future] = []
             for runs in groups:
-                for r in pool.map(functools.partial(_run_local, shared=workers > 1), runs):
-                    print(json.dumps(r), flush=True)
-                    results.append(r)
+                if any(r.init is not None for r in runs):
+                    results += _report(pending)
+                    pending = []
+                pending += [pool.submit(run, r) for r in runs]
+            results += _report(pending)
         return results
     if backend == "ray":
         try:

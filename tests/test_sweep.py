@@ -248,3 +248,27 @@ def test_runs_that_share_the_machine_keep_to_one_thread(tmp_path):
     assert "--resume" in resumed and resumed[resumed.index("--actor-thread") + 1] == "false"
     # ...and `--resume` takes it: the flag is an execution field, not a change to the run.
     assert run_sweep([[grown]], "local", workers=2)[0]["status"] == "done"
+
+
+def test_a_free_worker_takes_the_next_groups_run_but_a_transfer_waits(monkeypatch):
+    import threading
+    from types import SimpleNamespace
+
+    events, c_started = [], threading.Event()
+
+    def fake(run, shared=False):
+        events.append(("start", run.name))
+        if run.name == "a":  # still running when the second group's run starts
+            assert c_started.wait(30), "the second group waited for the first"
+        if run.name == "c":
+            c_started.set()
+        events.append(("end", run.name))
+        return {"run": run.name, "status": "done", "shared": shared}
+
+    monkeypatch.setattr(app.sweep, "_run_local", fake)
+    a, b, c = (SimpleNamespace(name=n, init=None) for n in "abc")
+    t = SimpleNamespace(name="t", init="runs/x/c")  # starts from a run before it
+    results = run_sweep([[a, b], [c], [t]], "local", workers=2)
+    assert [r["run"] for r in results] == ["a", "b", "c", "t"]  # reported in the spec's order
+    assert all(r["shared"] for r in results)
+    assert events.index(("start", "t")) > max(events.index(("end", n)) for n in "abc")
