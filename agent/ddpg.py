@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import threading
 from collections.abc import Iterator
+from concurrent import futures
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
@@ -97,7 +97,7 @@ class DDPG:
             yield
         finally:
             pipeline, self._pipeline = self._pipeline, None
-            pipeline.drain()
+            pipeline.close()
 
     def polyak_update(self) -> None:
         polyak_update(self)
@@ -239,30 +239,45 @@ class Pipeline:
     def hand_over(self, learner, x: torch.Tensor) -> torch.Tensor:
         self.drain()  # the last actor step read the critic copy overwritten next
         critic = learner.working["critic"].frozen()
-        loss = torch.empty(())  # a DDPG's actor loss (packs do not pipeline)
-        self._pending = _actor_thread().submit(lambda: loss.copy_(_actor_step(learner, x, critic)))
+        loss = torch.empty((), device=learner.device)  # a DDPG's actor loss (packs do not pipeline)
+        threads = torch.get_num_threads()  # this thread's, now: the step must run as it would here
+
+        def step() -> None:
+            torch.set_num_threads(threads)
+            loss.copy_(_actor_step(learner, x, critic))
+
+        self._pending = _ACTOR_THREAD.submit(step)
         return loss
 
     def drain(self) -> None:
-        """Wait for the actor step in flight (and raise its error, if it failed)."""
-        pending, self._pending = self._pending, None
-        if pending is not None:
-            pending.result()
+        """Wait for the actor step in flight (and raise its error, if it failed). A signal
+        that interrupts the wait leaves it pending: `close` still waits for it."""
+        if self._pending is not None:
+            try:
+                self._pending.result()
+            finally:
+                if self._pending.done():
+                    self._pending = None
+
+    def close(self) -> None:
+        """`drain`, waiting out the step in flight even when a signal (the CLI's SIGTERM,
+        Ctrl-C) interrupts the wait: after this no thread writes the actor."""
+        interrupted: BaseException | None = None
+        while self._pending is not None and not self._pending.done():
+            try:
+                futures.wait([self._pending])
+            except BaseException as e:  # re-raised once the step is done
+                interrupted = e
+        try:
+            self.drain()
+        finally:
+            if interrupted is not None:
+                raise interrupted
 
 
-_ACTOR_THREAD: ThreadPoolExecutor | None = None
-_ACTOR_THREAD_LOCK = threading.Lock()
-
-
-def _actor_thread() -> ThreadPoolExecutor:
-    """One worker per process, started on first use with this thread's torch thread count
-    (OpenMP's count is per thread: a new thread would start at the machine's core count)."""
-    global _ACTOR_THREAD
-    with _ACTOR_THREAD_LOCK:
-        if _ACTOR_THREAD is None:
-            n = torch.get_num_threads()
-            _ACTOR_THREAD = ThreadPoolExecutor(1, "actor", initializer=torch.set_num_threads, initargs=(n,))
-        return _ACTOR_THREAD
+#: The actor steps' thread, one per process: learners in several threads queue on it, and
+#: each joins only its own steps.
+_ACTOR_THREAD = ThreadPoolExecutor(1, "actor")
 
 
 @torch.no_grad()

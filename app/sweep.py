@@ -65,17 +65,19 @@ class RunSpec:
         return train_config(self, self.overrides)
 
     def command(self, shared: bool = False) -> list[str]:
-        """`shared`: other runs of the sweep train at the same time, so each keeps to one
-        thread (the actor thread is for a run that has the cores to itself)."""
+        """`shared`: other runs of the sweep train at the same time, so none takes the actor
+        thread (it is for a run with the cores to itself). Last on the line, so that it
+        wins over the spec's overrides for a new run as for a resumed one."""
         d = self.run_dir
         execution = ["--actor-thread", "false"] if shared else []
         if runstate.has_resume(d):
             return [*resume_command(d, self.episodes), *execution]  # a larger budget grows a run
-        extra = ["--out", str(d), *execution]
+        extra = ["--out", str(d)]
         for k, v in self.overrides.items():
             extra += ["--" + k.replace("_", "-"), str(v)]
         if self.init:
             extra += ["--init", str(self.init)]
+        extra += execution
         return train_command(self.env, self.goal, self.relabel, self.seed, self.preset, self.episodes, extra)
 
     def check_resumable(self) -> None:
@@ -306,15 +308,19 @@ def run_sweep(
         # A worker that finishes goes on to the next group's runs, so groups of 3 seeds on 2
         # workers leave no core idle; only a group that starts from a checkpoint (`init`,
         # perhaps an earlier group's run) waits for every run before it.
-        run = functools.partial(_run_local, shared=workers > 1)
+        run = functools.partial(_run_local, shared=workers > 1 and sum(map(len, groups)) > 1)
         with ThreadPoolExecutor(workers) as pool:
-            pending: list[Future] = []
-            for runs in groups:
-                if any(r.init is not None for r in runs):
-                    results += _report(pending)
-                    pending = []
-                pending += [pool.submit(run, r) for r in runs]
-            results += _report(pending)
+            try:
+                pending: list[Future] = []
+                for runs in groups:
+                    if any(r.init is not None for r in runs):
+                        results += _report(pending)
+                        pending = []
+                    pending += [pool.submit(run, r) for r in runs]
+                results += _report(pending)
+            except BaseException:  # Ctrl-C or a failed launch: start nothing more
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
         return results
     if backend == "ray":
         try:

@@ -8,6 +8,7 @@ was writing would break that, and would not break it the same way twice.
 
 from __future__ import annotations
 
+import json
 import threading
 
 import numpy as np
@@ -104,3 +105,70 @@ def test_a_failed_actor_step_is_raised_by_the_burst_and_leaves_the_learner_usabl
     with learner.pipelined():  # nothing left in flight from the failed burst
         out = learner.update(batches[1])
     assert torch.isfinite(out["actor_loss"])
+
+
+def test_the_actor_step_runs_with_the_callers_current_thread_count(monkeypatch):
+    counts = []
+    step = ddpg._actor_step
+    monkeypatch.setattr(ddpg, "_actor_step", lambda *a: counts.append(torch.get_num_threads()) or step(*a))
+    learner, (b,) = _learner(), _batches(1)
+    before = torch.get_num_threads()
+    try:
+        for n in (2, 1):  # a second learner in one process may run at another count
+            torch.set_num_threads(n)
+            with learner.pipelined():
+                learner.update(b)
+    finally:
+        torch.set_num_threads(before)
+    assert counts == [2, 1]
+
+
+def test_an_interrupted_burst_still_waits_for_its_actor_step(monkeypatch):
+    """The CLI turns SIGTERM into an exception wherever the main thread is, also inside the
+    wait for the actor thread: the block must not end while a step still writes the actor."""
+    import signal
+    import time
+
+    step = ddpg._actor_step
+    finished = []
+
+    def slow(*a):
+        time.sleep(0.5)
+        out = step(*a)
+        finished.append(time.monotonic())
+        return out
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ddpg, "_actor_step", slow)
+    learner = _learner()
+    old = signal.signal(signal.SIGALRM, interrupt)
+    try:
+        signal.setitimer(signal.ITIMER_REAL, 0.15)  # arrives while the block waits for the step
+        with pytest.raises(KeyboardInterrupt), learner.pipelined():
+            learner.update(_batches(1)[0])
+        out_at = time.monotonic()
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+    assert finished and finished[0] <= out_at  # the step was done before the interruption left
+
+
+def test_a_trainer_with_the_actor_thread_is_the_trainer_without_it(tmp_path):
+    from agent.train import Trainer
+    from tests.conftest import tiny_config
+
+    runs = {}
+    for on in (False, True):
+        cfg = tiny_config("push", "objgrip", amp="bf16", episodes=6, actor_thread=on)
+        runs[on] = Trainer(cfg, tmp_path / str(on))
+        runs[on].run()
+    for a, b in zip(_state(runs[False].agent).items(), _state(runs[True].agent).items(), strict=True):
+        np.testing.assert_array_equal(a[1], b[1], err_msg=a[0])
+    metrics = [(tmp_path / str(on) / "metrics.jsonl").read_text() for on in (False, True)]
+    strip = [
+        [{k: v for k, v in json.loads(x).items() if not k.endswith("_s")} for x in m.splitlines()]
+        for m in metrics
+    ]
+    assert strip[0] == strip[1]

@@ -272,3 +272,36 @@ def test_a_free_worker_takes_the_next_groups_run_but_a_transfer_waits(monkeypatc
     assert [r["run"] for r in results] == ["a", "b", "c", "t"]  # reported in the spec's order
     assert all(r["shared"] for r in results)
     assert events.index(("start", "t")) > max(events.index(("end", n)) for n in "abc")
+
+
+def test_a_failed_launch_starts_no_further_runs(monkeypatch):
+    import time
+    from types import SimpleNamespace
+
+    started = []
+
+    def fake(run, shared=False):
+        started.append(run.name)
+        if run.name == "a":
+            raise OSError("cannot start a trainer")
+        time.sleep(0.2)
+        return {"run": run.name, "status": "done"}
+
+    monkeypatch.setattr(app.sweep, "_run_local", fake)
+    groups = [
+        [SimpleNamespace(name=n, init=None) for n in "ab"],
+        [SimpleNamespace(name=n, init=None) for n in "cdef"],
+    ]
+    with pytest.raises(OSError, match="cannot start"):
+        run_sweep(groups, "local", workers=2)
+    assert len(started) <= 3, started  # a, and what the two workers had already begun
+
+
+def test_the_shared_flag_wins_over_a_specs_own_override(tmp_path):
+    spec = json.loads(write_spec(tmp_path, tmp_path / "o", seeds=(0,), episodes=2).read_text())
+    spec["groups"][0]["overrides"]["actor_thread"] = True
+    (tmp_path / "o.json").write_text(json.dumps(spec))
+    ((run,),) = load_spec(tmp_path / "o.json")
+    command = run.command(shared=True)
+    flags = [command[i + 1] for i, a in enumerate(command) if a == "--actor-thread"]
+    assert flags[-1] == "false"  # argparse takes the last
