@@ -230,7 +230,7 @@ class Pipeline:
     over. The two threads then touch disjoint tensors and each op runs on one thread as
     before: the arithmetic is the sequential update's bit for bit, whatever the
     scheduling. Anything that reads the actor (acting, polyak, checkpoints) comes after
-    `drain`, which the `pipelined` context runs on exit.
+    `drain` (polyak) or `close` (the `pipelined` block's exit).
     """
 
     def __init__(self) -> None:
