@@ -204,11 +204,21 @@ def paper(env: str = "push", **overrides: Any) -> TrainConfig:
 
 
 #: What the `cpu` preset changes relative to `paper` (measurements: docs/RESULTS.md).
-#: threads=1: two OpenMP threads fall to 0.12-0.15 of their speed when another process
-#: takes part of a core (a lab tab, a second run); one thread keeps 0.99-1.05 and is
-#: 10-30 % slower alone (`bench/contention.py`, RESULTS "Threads under contention").
+#: threads=1, actor_thread=True: two OpenMP threads fall to 0.12-0.20 of their speed when
+#: another process takes part of a core (a lab tab, a second run); one thread keeps its
+#: speed there but is 17-27 % slower alone; one thread plus the actor thread computes the
+#: same numbers as one thread, is level with two alone (0.90-1.0 of their speed) and keeps
+#: 0.70-0.74 of its own beside a busy core (`bench/contention.py`, RESULTS "Threads under
+#: contention"). Lab jobs and shared sweeps turn the actor thread off.
 CPU_CHANGES: dict[str, Any] = dict(
-    preset="cpu", n_envs=8, hidden=256, batch_size=1024, amp="bf16", warmup_transitions=2000, threads=1
+    preset="cpu",
+    n_envs=8,
+    hidden=256,
+    batch_size=1024,
+    amp="bf16",
+    warmup_transitions=2000,
+    threads=1,
+    actor_thread=True,
 )
 
 
