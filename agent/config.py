@@ -176,7 +176,9 @@ class TrainConfig:
         return cls(**d)
 
 
-#: Fields that change how a run computes, not what it learns: a resumed run may take new ones.
+#: Fields that change how a run computes, not what it learns: a resumed run may take new ones
+#: (the actor thread changes nothing in the numbers; the thread count only the rounding of
+#: parallel reductions).
 EXECUTION_FIELDS = ("threads", "device", "actor_thread")
 
 
