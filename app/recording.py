@@ -27,6 +27,9 @@ from scenes.markers import GoalMarkers
 from scenes.viser_scene import MujocoScene
 
 HOLD_END_S = 1.0  # the last frame stays this long before the recording loops
+#: Above the table's far edge, inside the default view's frame (Compare's height, 1.25 m,
+#: is above the top of that view).
+SINGLE_LABEL_AT = (1.3, 0.75, 0.9)
 
 
 @dataclass(frozen=True)
@@ -82,7 +85,7 @@ def record(env_scene: EnvScene, coarse: GoalSpace, a: Recorded, b: Recorded | No
             second.markers.show_goal(b.space, coarse, goal, b.space.protoge(goal))
             second.markers.show_path(b.rollout.object_path)
         else:
-            scene.add_label("/label_a", f"{a.name}: {verdict(a.rollout)}", position=(1.3, 0.75, 1.25))
+            scene.add_label("/label_a", f"{a.name}: {verdict(a.rollout)}", position=SINGLE_LABEL_AT)
         to_file, to_html = server.get_scene_serializer(), server.get_scene_serializer()
         frames = len(a.rollout.success)
         for k in range(frames):
