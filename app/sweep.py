@@ -304,11 +304,13 @@ def run_sweep(
 ) -> list[dict[str, Any]]:
     workers = workers or max(1, (os.cpu_count() or 1))
     results: list[dict[str, Any]] = []
+    # More than one run at a time (Ray may put several on one node): none takes the actor thread.
+    shared = sum(map(len, groups)) > 1 and (workers > 1 or backend == "ray")
     if backend == "local":
         # A worker that finishes goes on to the next group's runs, so groups of 3 seeds on 2
         # workers leave no core idle; only a group that starts from a checkpoint (`init`,
         # perhaps an earlier group's run) waits for every run before it.
-        run = functools.partial(_run_local, shared=workers > 1 and sum(map(len, groups)) > 1)
+        run = functools.partial(_run_local, shared=shared)
         with ThreadPoolExecutor(workers) as pool:
             try:
                 pending: list[Future] = []
@@ -335,7 +337,7 @@ def run_sweep(
         )
         remote = ray.remote(num_cpus=1)(_run_local)
         for runs in groups:
-            for r in ray.get([remote.remote(r, shared=True) for r in runs]):
+            for r in ray.get([remote.remote(r, shared=shared) for r in runs]):
                 print(json.dumps(r), flush=True)
                 results.append(r)
         return results
