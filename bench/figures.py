@@ -13,7 +13,10 @@
     .venv/bin/protoge sweep experiments/all-pickandplace.json --workers 1
     .venv/bin/python bench/figures.py                 # every panel; or name some: ... figures.py fig4-objgrip
 
-Only runs that exist are plotted; an unfinished run's curve simply ends early.
+Only finished runs are plotted and tabled: a panel that is still growing would otherwise
+draw each configuration's mean only as far as its newest seed, and give that seed's
+"final" success at whatever episode it had reached. The runs still going are listed under
+the table with how far they are.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from agent import rundir  # noqa: E402
 from app.plot import expand_runs, plot  # noqa: E402
 from bench.results import write_block  # noqa: E402
 
@@ -112,11 +116,29 @@ def fmt(values: list) -> str:
     return ", ".join("-" if v is None else str(v) for v in values)
 
 
+def growth(run: Path) -> tuple[bool, str]:
+    """(finished, how far: "1,704 of 4,000 episodes"), from the run's progress.json.
+
+    A run stopped with its session still says "running" (its process is gone): it is
+    unfinished all the same, and its sweep continues it.
+    """
+    try:
+        progress = rundir.read_json_object(run / rundir.PROGRESS)
+    except rundir.UnreadableFile:
+        progress = {}
+    done, total = progress.get("episodes"), progress.get("total_episodes")
+    known = isinstance(done, int) and isinstance(total, int)
+    far = f"{done:,} of {total:,} episodes" if known else "not started"
+    return progress.get("status") == rundir.DONE, far
+
+
 def block(runs: tuple[str, ...], png: str, title: str, spec: str) -> list[str] | None:
     dirs = expand_runs([ROOT / r for r in runs])
-    if not dirs:
+    state = {d: growth(d) for d in dirs}
+    finished = [d for d in dirs if state[d][0]]
+    if not finished:
         return None
-    summary = plot(dirs, ROOT / png, title)
+    summary = plot(finished, ROOT / png, title)
     lines = [
         f"![{title}]({Path(png).name})",
         "",
@@ -132,6 +154,9 @@ def block(runs: tuple[str, ...], png: str, title: str, spec: str) -> list[str] |
         best, final = (", ".join(f"{v:.2f}" for v in s[k]) for k in ("best", "final"))
         to5, to9 = fmt(s["episodes_to_0.5"]), fmt(s["episodes_to_0.9"])
         lines.append(f"| {label} | {s['seeds']} | {to5} | {to9} | {best} | {final} |")
+    growing = [f"{d.name} ({state[d][1]})" for d in dirs if not state[d][0]]
+    if growing:
+        lines += ["", "Still growing, so not in the plot or the table: " + "; ".join(growing) + "."]
     return lines
 
 
@@ -142,7 +167,7 @@ def main() -> None:
             continue
         lines = block(runs, png, title, spec)
         if lines is None:
-            print(f"{key}: no runs under {', '.join(runs)}")
+            print(f"{key}: no finished runs under {', '.join(runs)}")
             continue
         write_block(key, title, lines, kind="figures")
         print(f"{key}: wrote {png}")
