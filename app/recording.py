@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from html import escape
 
 import numpy as np
+import rich
 import viser
 
 from agent.goals import GoalSpace
@@ -100,4 +101,17 @@ def record(env_scene: EnvScene, coarse: GoalSpace, a: Recorded, b: Recorded | No
         title = f"ProtoGE: {a.name}" + (f" vs {b.name}" if b is not None else f", {verdict(a.rollout)}")
         return Recording(to_file.serialize(), _titled(to_html.as_html(), title))
     finally:
+        _stop_quietly(server)
+
+
+def _stop_quietly(server: viser.ViserServer) -> None:
+    """viser prints "(viser) Server stopped" through rich's console whatever `verbose` says;
+    in the lab's terminal, after an export, that reads as if the lab had stopped. stop()
+    joins the server thread, which prints just before it ends, so muting rich's console
+    for the call drops that line (and nothing of ours: the lab prints with print)."""
+    console = rich.get_console()
+    was, console.quiet = console.quiet, True
+    try:
         server.stop()
+    finally:
+        console.quiet = was

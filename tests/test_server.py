@@ -512,7 +512,7 @@ def test_value_map_layer_follows_the_start_and_agent(lab):
         s.close()
 
 
-def test_export_offers_the_rollout_as_html_and_viser_files(lab):
+def test_export_offers_the_rollout_as_html_and_viser_files(lab, capsys):
     s = session(lab)
     try:
         s.enqueue(cmd.Export())
@@ -530,6 +530,8 @@ def test_export_offers_the_rollout_as_html_and_viser_files(lab):
         a = "push-objgrip-futureactual"
         assert f"<title>ProtoGE: A: {a} vs B: {a}</title>" in html
         assert len(s.client.downloads[names[1]]) > 10_000  # meshes and 51 frames of poses
+        # The private server behind the export stops without telling the lab's terminal so.
+        assert "Server stopped" not in capsys.readouterr().out
     finally:
         s.close()
 
