@@ -8,6 +8,7 @@ continues bit-identically from the last one.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import os
 import threading
@@ -104,7 +105,9 @@ class Trainer:
         self.batch_sources = goal_sources(cfg.batch_size, cfg.mix)
         self.reached = np.zeros((3, 2), dtype=np.int64)  # since the last evaluation
         if init is not None:
-            self.agent.load_policy_state(*runstate.read_transfer_source(Path(init), self.space))
+            tensors, source, loaded = runstate.read_transfer_source(Path(init), self.space)
+            self.agent.load_policy_state(tensors, source)
+            self.cfg = dataclasses.replace(cfg, extra={**cfg.extra, "init_source": loaded})
         self.behaviour = copy.deepcopy(self.agent.actor).requires_grad_(False)  # acts while the actor learns
 
     # -- the loop -----------------------------------------------------------

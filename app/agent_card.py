@@ -31,6 +31,17 @@ def _text(d: dict[str, Any], key: str, missing: str = "?") -> str:
     return escape(str(d.get(key, missing)))
 
 
+def _loaded(source: Any) -> str:
+    """What the trainer loaded from the source (runs since session 13 record it): the path may
+    hold another agent by now, the weights' hash and episode count say which one it was."""
+    if not isinstance(source, dict) or not isinstance(source.get("sha256"), str):
+        return ""
+    return (
+        f", which then held {_text(source, 'env')}/{_text(source, 'goal_space')} at "
+        f"{_text(source, 'episodes')} episodes (weights sha256 {escape(source['sha256'][:12])})"
+    )
+
+
 def agent_card(name: str, directory: Path, meta: dict[str, Any]) -> AgentCard:
     env, space, relabel = (
         str(meta.get("env", "?")),
@@ -58,7 +69,9 @@ def agent_card(name: str, directory: Path, meta: dict[str, Any]) -> AgentCard:
             if Path(init.split("@")[0].split(" ")[0]).name == name
             else f"started from {escape(init)} (weights and normalizers)"
         )
-        rows.append(f"{start}, so the episodes and curve here are those after it")
+        rows.append(
+            f"{start}{_loaded(extra.get('init_source'))}, so the episodes and curve here are those after it"
+        )
     try:
         ev = rundir.read_json_object(directory / EVAL)
     except rundir.UnreadableFile as e:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from agent.checkpoint import WEIGHTS, CheckpointError
+from agent.checkpoint import WEIGHTS, CheckpointError, read_meta
 from agent.config import cpu
 from agent.envs import make_env
 from agent.evaluate import evaluate_policy
@@ -170,6 +170,15 @@ def test_transfer_init_checks_goal_dims(trained_run, tmp_path):
     p = load_policy(trained_run)
     for a, b in zip(t.agent.actor.parameters(), p.actor.parameters(), strict=True):
         torch.testing.assert_close(a, b)
+    # The run keeps what it loaded: the path may hold another agent by the time anyone asks.
+    t.run()
+    source = read_meta(trained_run / "checkpoint")
+    loaded = json.loads((tmp_path / "t" / "config.json").read_text())["extra"]["init_source"]
+    assert loaded == {
+        "checkpoint": str(trained_run / "checkpoint"),
+        **{k: source[k] for k in ("env", "goal_space", "episodes", "env_steps", "sha256")},
+    }
+    assert read_meta(tmp_path / "t" / "checkpoint")["config"]["extra"]["init_source"] == loaded
     with pytest.raises(CheckpointError) as e:
         Trainer(tiny("reach", "grip"), tmp_path / "u", init=trained_run)
     assert str(e.value) == (

@@ -661,6 +661,14 @@ def test_a_transfer_agents_card_says_what_it_started_from():
     assert f"continued from an earlier version of this agent ({escape(own)})" in card
     assert "started from" not in card
     assert "coarse success **0.945** on 200 episodes" in card  # the eval.json's 3 digits, not 0.94
+    # What the trainer loaded, recorded since session 13, says which agent that path held.
+    loaded = {"env": "push", "goal_space": "objgrip", "episodes": 5000, "sha256": "f9bf8351" + "0" * 56}
+    meta["config"]["extra"] = {"init": "checkpoints/push-objgrip-futureactual", "init_source": loaded}
+    card = agent_card(d.name, d, meta).markdown
+    assert (
+        f"started from {escape('checkpoints/push-objgrip-futureactual')} (weights and normalizers), which "
+        "then held push/objgrip at 5000 episodes (weights sha256 f9bf83510000), so the episodes"
+    ) in card
 
 
 def test_text_from_an_agents_files_reaches_the_page_inert(lab, tiny_checkpoints):
