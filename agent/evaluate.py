@@ -19,6 +19,7 @@ def run_episodes(
     coarse: GoalSpace,
     info_goal_key: str | None = None,
     progress: Callable[[int], None] | None = None,
+    per_episode: bool = False,
 ) -> dict:
     """Play `episodes` episodes on `envs` in lockstep batches, episode k reset with seed + k.
 
@@ -27,6 +28,8 @@ def run_episodes(
     unmodified env, or `info[info_goal_key]` for a wrapper whose `desired_goal` is a
     Protoge (ProtogeWrapper.COARSE_GOAL; the observation holds only declared keys).
     `progress(done)` is called after each batch; it may raise to stop early.
+    `per_episode` adds each episode's success ("successes"): two agents evaluated with one
+    seed face the same episodes, so their outcomes pair episode by episode.
     """
     succ, dist = [], []
     done = 0
@@ -45,11 +48,12 @@ def run_episodes(
         done += len(batch)
         if progress is not None:
             progress(done)
-    return {
+    out = {
         "success_rate": float(np.mean(succ)),
         "final_distance": float(np.mean(dist)),
         "episodes": len(succ),
     }
+    return {**out, "successes": [bool(v) for v in succ]} if per_episode else out
 
 
 def evaluate_policy(
@@ -58,6 +62,7 @@ def evaluate_policy(
     seed: int = 123,
     n_envs: int = 10,
     progress: Callable[[int], None] | None = None,
+    per_episode: bool = False,
 ) -> dict:
     """Success rate and mean final distance of `policy` on the unmodified env.
 
@@ -67,7 +72,9 @@ def evaluate_policy(
     coarse = goal_space(policy.env, coarse_space_name(policy.env))
     envs = [make_env(policy.env) for _ in range(min(n_envs, episodes))]
     try:
-        result = run_episodes(envs, policy, episodes, seed, coarse, progress=progress)
+        result = run_episodes(
+            envs, policy, episodes, seed, coarse, progress=progress, per_episode=per_episode
+        )
     finally:
         for e in envs:
             e.close()

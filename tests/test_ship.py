@@ -3,6 +3,7 @@
 import json
 import shutil
 
+import numpy as np
 import pytest
 
 from agent import checkpoint as ckpt
@@ -36,6 +37,9 @@ def test_a_shipped_run_is_the_checkpoint_its_curve_so_far_and_an_eval_of_those_f
     recorded = json.loads((dest / shipping.EVAL).read_text())
     assert recorded == {k: v for k, v in result.items() if k not in ("shipped", "curve_points", "previous")}
     assert evaluate_policy(load_policy(dest), episodes=3, seed=7) == recorded
+    paired = evaluate_policy(load_policy(dest), episodes=3, seed=7, per_episode=True)
+    assert {k: v for k, v in paired.items() if k != "successes"} == recorded  # the same episodes
+    assert len(paired["successes"]) == 3 and np.mean(paired["successes"]) == recorded["success_rate"]
     trained_episodes = ckpt.read_meta(dest)["episodes"]
     curve = rundir.read_metrics(dest / rundir.METRICS)
     assert curve == rundir.read_metrics(run / rundir.METRICS)[:-1]  # all but the line ahead of it
