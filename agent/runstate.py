@@ -130,12 +130,13 @@ def policy_stamp(path: Path) -> int:
     return (ckpt.resolve_checkpoint(Path(path)) / ckpt.META).stat().st_mtime_ns
 
 
-def read_transfer_source(path: Path, space: GoalSpace) -> tuple[dict[str, np.ndarray], str, dict[str, Any]]:
+def read_transfer_source(path: Path, space: GoalSpace) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """A trained policy to start `space`'s run from (`--init`); its dims must fit the new space.
 
-    Also returns what was loaded, to keep in the new run's config: a path names whatever
-    sits there now, and a shipped agent is replaced in place (a continuation even replaces
-    its own source), so the path alone no longer says where a run started.
+    Also returns what was loaded ("checkpoint": the directory, and the source's env, space,
+    episodes and weights hash), to keep in the new run's config: a path names whatever sits
+    there now, and a shipped agent is replaced in place (a continuation even replaces its
+    own source), so the path alone no longer says where a run started.
     """
     tensors, meta, directory = read_policy(path)
     if meta.get("goal_dim") != space.dim or meta.get("obs_dim") != space.obs_dim:
@@ -144,8 +145,8 @@ def read_transfer_source(path: Path, space: GoalSpace) -> tuple[dict[str, np.nda
             f"(goal_dim {meta.get('goal_dim')}), which cannot start {space.env}/{space.name} "
             f"(goal_dim {space.dim})"
         )
-    loaded = {k: meta.get(k) for k in ("env", "goal_space", "episodes", "env_steps", "sha256")}
-    return tensors, str(directory), {"checkpoint": str(directory), **loaded}
+    loaded = {k: meta[k] for k in ("env", "goal_space", "episodes", "env_steps", "sha256") if k in meta}
+    return tensors, {"checkpoint": str(directory), **loaded}
 
 
 def has_resume(run_dir: Path) -> bool:

@@ -89,10 +89,18 @@ def _curve(run_dir: Path, episodes: int) -> list[dict[str, Any]]:
 
 
 def _own_init(config: dict[str, Any], dest: Path) -> None:
-    """A continuation of the agent it replaces would name itself as its start: say which one."""
+    """A continuation of the agent it replaces would name itself as its start: say which one.
+
+    The hash the run recorded when it loaded its source is the one it started from; the
+    agent at `dest` now is only that one if nobody shipped there since (runs from before
+    session 13 recorded none)."""
     extra = config.get("extra")
     init = extra.get("init") if isinstance(extra, dict) else None
     if isinstance(init, str) and dest.is_dir() and Path(init).resolve() == dest.resolve():
+        loaded = extra.get("init_source")
+        if isinstance(loaded, dict) and isinstance(loaded.get("sha256"), str):
+            extra["init"] = f"{init} (the agent it loaded from there, weights sha256 {loaded['sha256'][:12]})"
+            return
         try:
             sha = ckpt.read_meta(dest)["sha256"][:12]
         except ckpt.CheckpointError:

@@ -105,8 +105,8 @@ class Trainer:
         self.batch_sources = goal_sources(cfg.batch_size, cfg.mix)
         self.reached = np.zeros((3, 2), dtype=np.int64)  # since the last evaluation
         if init is not None:
-            tensors, source, loaded = runstate.read_transfer_source(Path(init), self.space)
-            self.agent.load_policy_state(tensors, source)
+            tensors, loaded = runstate.read_transfer_source(Path(init), self.space)
+            self.agent.load_policy_state(tensors, loaded["checkpoint"])
             self.cfg = dataclasses.replace(cfg, extra={**cfg.extra, "init_source": loaded})
         self.behaviour = copy.deepcopy(self.agent.actor).requires_grad_(False)  # acts while the actor learns
 

@@ -10,6 +10,7 @@ client with the recording inside, which any browser plays with no server.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from html import escape
 
@@ -108,10 +109,34 @@ def _stop_quietly(server: viser.ViserServer) -> None:
     """viser prints "(viser) Server stopped" through rich's console whatever `verbose` says;
     in the lab's terminal, after an export, that reads as if the lab had stopped. stop()
     joins the server thread, which prints just before it ends, so muting rich's console
-    for the call drops that line (and nothing of ours: the lab prints with print)."""
-    console = rich.get_console()
-    was, console.quiet = console.quiet, True
-    try:
+    for the call drops that line."""
+    with _MUTED:
         server.stop()
-    finally:
-        console.quiet = was
+
+
+class _MutedConsole:
+    """rich's console is the process's, and tabs export from their own threads: the first
+    export in mutes it, the last one out restores the console's own setting. While muted,
+    rich output of the lab's own viser server is dropped too (a rejected client's version
+    mismatch); the lab prints its own lines with print, which goes through."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.depth = 0
+        self.was_quiet = False
+
+    def __enter__(self) -> None:
+        console = rich.get_console()
+        with self.lock:
+            if self.depth == 0:
+                self.was_quiet, console.quiet = console.quiet, True
+            self.depth += 1
+
+    def __exit__(self, *exc: object) -> None:
+        with self.lock:
+            self.depth -= 1
+            if self.depth == 0:
+                rich.get_console().quiet = self.was_quiet
+
+
+_MUTED = _MutedConsole()

@@ -120,16 +120,19 @@ def growth(run: Path) -> tuple[bool, str]:
     """(finished, how far: "1,704 of 4,000 episodes"), from the run's progress.json.
 
     A run stopped with its session still says "running" (its process is gone): it is
-    unfinished all the same, and its sweep continues it.
+    unfinished all the same, and its sweep continues it, as it does a cancelled one (a
+    session's stop cancels its runs). One that failed says so: it needs a look first.
     """
     try:
         progress = rundir.read_json_object(run / rundir.PROGRESS)
     except rundir.UnreadableFile:
         progress = {}
-    done, total = progress.get("episodes"), progress.get("total_episodes")
+    status, done, total = progress.get("status"), progress.get("episodes"), progress.get("total_episodes")
     known = isinstance(done, int) and isinstance(total, int)
     far = f"{done:,} of {total:,} episodes" if known else "not started"
-    return progress.get("status") == rundir.DONE, far
+    if status == rundir.FAILED:
+        far = f"failed at {far}"
+    return status == rundir.DONE, far
 
 
 def block(runs: tuple[str, ...], png: str, title: str, spec: str) -> list[str] | None:
@@ -156,7 +159,7 @@ def block(runs: tuple[str, ...], png: str, title: str, spec: str) -> list[str] |
         lines.append(f"| {label} | {s['seeds']} | {to5} | {to9} | {best} | {final} |")
     growing = [f"{d.name} ({state[d][1]})" for d in dirs if not state[d][0]]
     if growing:
-        lines += ["", "Still growing, so not in the plot or the table: " + "; ".join(growing) + "."]
+        lines += ["", "Not finished, so not in the plot or the table: " + "; ".join(growing) + "."]
     return lines
 
 

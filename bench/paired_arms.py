@@ -4,19 +4,22 @@
         --a runs/fig3-slide-long/slide-obj-0.03-futureactual-s{0,1,2,3,4} \
         --b runs/fig3-slide-long/slide-obj-futureactual-s{0,1,2,3,4}
 
-Each run's final checkpoint plays the same fresh episodes of the unmodified env (episode k
-from `reset(seed + k)`), so the A and B runs of one training seed pair episode by episode,
-and the training seeds pair the runs. Two tests, because they answer different questions:
+The training seeds pair the runs. The i-th pair's two final checkpoints play the same
+`episodes` fresh episodes of the unmodified env (episode k from `reset(seed + i * episodes
++ k)`), so they also pair episode by episode, and each pair has episodes of its own (a
+hard episode shared by all pairs would count once per pair in the pooled test). Two
+tests, because they answer different questions:
 
 - the paper's claim is about the method (train it again, and A comes out ahead), so its
   unit is the training seed: an exact sign-flip test of the mean per-seed difference,
-  one-sided (A > B). With 5 seeds its smallest p is 1/32, reached only when A is ahead on
-  every seed; that is what "separates" means here (p <= 0.05);
+  one-sided (A > B). With n seeds its smallest p is 2**-n, reached only when A is ahead on
+  every seed: 5 seeds are the fewest that can separate at p <= 0.05 (what "separates"
+  means here);
 - McNemar's exact test on the pooled episodes asks only whether these trained agents differ
   on these episodes, which many episodes can show even when a new seed might reverse it.
 
-The curve column is the mean 24-episode test success over each run's last 1,000 training
-episodes: other episodes than the fresh ones, from the training log.
+The curve column is the mean test success (the runs' own evaluations during training) over
+each run's last 1,000 training episodes: other episodes than the fresh ones.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import itertools
 import math
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -33,6 +37,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from agent import rundir  # noqa: E402
+from agent.config import EXECUTION_FIELDS  # noqa: E402
 from agent.evaluate import evaluate_policy  # noqa: E402
 from agent.policy import load_policy  # noqa: E402
 from app.plot import run_label  # noqa: E402
@@ -40,6 +45,9 @@ from bench.results import publish  # noqa: E402
 
 LATE = 1000  # the curve column's window: the last this many training episodes
 SEPARATES_AT = 0.05
+#: What may differ between the runs of one arm: the seed is the pairing, the rest is how
+#: fast a run computed, or notes.
+PER_RUN = ("seed", "extra", *EXECUTION_FIELDS)
 
 
 def sign_flip_p(diffs: list[float]) -> float:
@@ -59,30 +67,47 @@ def mcnemar_p(a_only: int, b_only: int) -> float:
 
 
 def late_mean(run: Path, window: int = LATE) -> float:
+    """The level a run had settled at, from its training log: one final agent on 100
+    episodes is one draw, the last evaluations are several more."""
     lines = rundir.read_metrics(run / rundir.METRICS)
     end = lines[-1]["episodes"]
     return float(np.mean([m["test_success"] for m in lines if m["episodes"] > end - window]))
 
 
-def _finished(run: Path) -> dict:
-    """The run's config; a run still growing is refused (its agent is not the arm's)."""
-    progress = rundir.read_json_object(run / rundir.PROGRESS)
-    if progress.get("status") != rundir.DONE:
-        raise SystemExit(
-            f"{run}: not finished ({progress.get('episodes')} episodes, {progress.get('status')})"
-        )
-    return rundir.read_json_object(run / rundir.CONFIG)
+def by_seed(runs: list[Path]) -> tuple[dict[str, Any], dict[int, Path]]:
+    """(the arm's shared config, seed -> run). An arm is one configuration, finished, once per
+    seed, or it is refused: a run still growing is not the arm's agent yet."""
+    configs: dict[int, dict[str, Any]] = {}
+    seeds: dict[int, Path] = {}
+    for run in runs:
+        progress = rundir.read_json_object(run / rundir.PROGRESS)
+        if progress.get("status") != rundir.DONE:
+            raise ValueError(
+                f"{run}: not finished ({progress.get('status')} at {progress.get('episodes')} episodes)"
+            )
+        config = rundir.read_json_object(run / rundir.CONFIG)
+        seed = config.get("seed")
+        if not isinstance(seed, int):
+            raise ValueError(f"{run}: config.json has no integer seed")
+        if seed in seeds:
+            raise ValueError(f"{run} and {seeds[seed]} are both seed {seed} of one arm")
+        configs[seed], seeds[seed] = {k: v for k, v in config.items() if k not in PER_RUN}, run
+    first = next(iter(configs.values()))
+    for seed, c in configs.items():
+        differ = sorted(k for k in c.keys() | first.keys() if c.get(k) != first.get(k))
+        if differ:
+            raise ValueError(f"{seeds[seed]} differs from {runs[0]} in {', '.join(differ)}: not one arm")
+    return first, seeds
 
 
-def by_seed(runs: list[Path]) -> tuple[str, dict[int, Path]]:
-    configs = {run: _finished(run) for run in runs}
-    labels = {run_label(c) for c in configs.values()}
-    if len(labels) != 1:
-        raise SystemExit(f"an arm's runs must share one configuration, got {sorted(labels)}")
-    return labels.pop(), {int(c["seed"]): run for run, c in configs.items()}
+def pair(a: dict[str, Any], b: dict[str, Any]) -> None:
+    """Two arms pair when their runs share the seeds and the env (so the same episodes)."""
+    if a["env"] != b["env"]:
+        raise ValueError(f"the arms train different envs ({a['env']}, {b['env']}): no common episodes")
 
 
 def main() -> None:
+    """Evaluate each pair, print its row as it comes, then the tests and the verdict."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--a", type=Path, nargs="+", required=True, help="arm A's runs, one per seed")
     p.add_argument("--b", type=Path, nargs="+", required=True, help="arm B's runs, the same seeds")
@@ -91,14 +116,18 @@ def main() -> None:
     p.add_argument("--key", required=True, help="the RESULTS.md block to write (bench:KEY)")
     p.add_argument("--no-write", action="store_true")
     args = p.parse_args()
-    (label_a, a), (label_b, b) = by_seed(args.a), by_seed(args.b)
-    if sorted(a) != sorted(b):
-        raise SystemExit(f"the arms have different seeds: {sorted(a)} and {sorted(b)}")
+    try:
+        (config_a, a), (config_b, b) = by_seed(args.a), by_seed(args.b)
+        pair(config_a, config_b)
+        if sorted(a) != sorted(b):
+            raise ValueError(f"the arms have different seeds: {sorted(a)} and {sorted(b)}")
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
+    label_a, label_b = run_label(config_a), run_label(config_b)
     rows, diffs, late_diffs, a_only, b_only = [], [], [], 0, 0
-    for s in sorted(a):
-        ra, rb = (
-            evaluate_policy(load_policy(r[s]), args.episodes, args.seed, per_episode=True) for r in (a, b)
-        )
+    for i, s in enumerate(sorted(a)):
+        first = args.seed + i * args.episodes  # this pair's own episodes, the same for A and B
+        ra, rb = (evaluate_policy(load_policy(r[s]), args.episodes, first, per_episode=True) for r in (a, b))
         sa, sb = np.array(ra["successes"]), np.array(rb["successes"])
         a_only, b_only = a_only + int(np.sum(sa & ~sb)), b_only + int(np.sum(sb & ~sa))
         la, lb = late_mean(a[s]), late_mean(b[s])
@@ -112,15 +141,17 @@ def main() -> None:
     verdict = (
         f"**A separates from B** (p = {p_seeds:.3f} over {n} seeds)"
         if p_seeds <= SEPARATES_AT
-        else f"**the seeds do not separate A from B** (p = {p_seeds:.3f} over {n} seeds; A ahead on "
-        f"{sum(d > 0 for d in diffs)} of {n})"
+        else f"**the seeds do not separate A from B** (p = {p_seeds:.3f} over {n} seeds, where the "
+        f"smallest possible is {2.0**-n:.3f}; A ahead on {sum(d > 0 for d in diffs)} of {n})"
     )
+    tests = "/".join(sorted({str(c.get("eval_episodes")) for c in (config_a, config_b)}))
     lines = [
         f"Command: `python bench/paired_arms.py --key {args.key} --episodes {args.episodes} "
         f"--seed {args.seed} --a {' '.join(map(str, args.a))} --b {' '.join(map(str, args.b))}`. "
         f"A = {label_a}, B = {label_b}; each final agent on {args.episodes} fresh episodes of the "
-        f"unmodified env (the same episodes for A and B); curve = mean 24-episode test success "
-        f"over the last {LATE:,} training episodes.",
+        f"unmodified env (the pair of the i-th seed on episodes from {args.seed} + i * {args.episodes}, "
+        f"the same for A and B); curve = mean {tests}-episode test success over the last {LATE:,} "
+        "training episodes.",
         "",
         "| seed | A fresh | B fresh | A - B | A curve | B curve | A - B (curve) |",
         "|---|---|---|---|---|---|---|",

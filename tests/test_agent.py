@@ -165,7 +165,7 @@ def test_corrupt_checkpoints_are_refused(trained_run, tmp_path):
     _refused(empty, empty, "not a checkpoint (expected meta.json and weights.safetensors")
 
 
-def test_transfer_init_checks_goal_dims(trained_run, tmp_path):
+def test_transfer_init_checks_goal_dims_and_records_what_it_loaded(trained_run, tmp_path):
     t = Trainer(tiny("pushandreach", "objgrip", episodes=2, eval_every=2), tmp_path / "t", init=trained_run)
     p = load_policy(trained_run)
     for a, b in zip(t.agent.actor.parameters(), p.actor.parameters(), strict=True):

@@ -536,6 +536,23 @@ def test_export_offers_the_rollout_as_html_and_viser_files(lab, capsys):
         s.close()
 
 
+def test_overlapping_exports_leave_the_console_as_they_found_it():
+    """Tabs export from their own threads; one that stops first must not unmute the other's
+    stop, and the last must not leave the process's console muted."""
+    import rich
+
+    from app.recording import _MUTED
+
+    console = rich.get_console()
+    assert not console.quiet
+    _MUTED.__enter__()
+    _MUTED.__enter__()  # a second tab's export, while the first one's server stops
+    _MUTED.__exit__(None, None, None)
+    assert console.quiet, "the second stop is still under way"
+    _MUTED.__exit__(None, None, None)
+    assert not console.quiet
+
+
 def test_an_env_switch_draws_the_shown_value_map_once_for_the_new_agent(lab):
     s = session(lab)
     try:
@@ -682,6 +699,8 @@ def test_text_from_an_agents_files_reaches_the_page_inert(lab, tiny_checkpoints)
     shutil.copytree(resolve_checkpoint(tiny_checkpoints / "push-objgrip-futureactual"), run / "checkpoint")
     meta = json.loads((run / "checkpoint" / "meta.json").read_text())
     meta["relabel"], meta["episodes"], meta["config"]["eval_episodes"] = markup, markup, markup
+    loaded = {"env": markup, "goal_space": markup, "episodes": markup, "sha256": markup}
+    meta["config"]["extra"] = {"init": markup, "init_source": loaded}
     (run / "checkpoint" / "meta.json").write_text(json.dumps(meta))
     (run / "eval.json").write_text(json.dumps({"success_rate": 1.0, "episodes": markup, "seed": markup}))
     (run / "metrics.jsonl").write_text(json.dumps({"episodes": 1, "test_success": 0.5}) + "\n")

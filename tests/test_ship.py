@@ -208,6 +208,13 @@ def test_a_continuation_of_the_agent_it_replaces_names_which_one_it_started_from
     init = json.loads((into / NAME / rundir.CONFIG).read_text())["extra"]["init"]
     assert init == f"{into / NAME} (the agent shipped there before, weights sha256 {old_sha[:12]})"
     assert ckpt.read_meta(into / NAME)["config"]["extra"]["init"] == init
+    # A run that recorded what it loaded names that, even if another agent was shipped since.
+    loaded = {"checkpoint": str(into / NAME), "sha256": "ab" * 32}
+    meta["config"]["extra"] = {"init": str(into / NAME), "init_source": loaded}
+    (run / "checkpoint" / ckpt.META).write_text(json.dumps(meta))
+    shipping.ship(run, into, episodes=2, replace=True)
+    init = json.loads((into / NAME / rundir.CONFIG).read_text())["extra"]["init"]
+    assert init == f"{into / NAME} (the agent it loaded from there, weights sha256 {'ab' * 6})"
 
 
 def test_the_command_line_prints_the_result_and_refuses_in_one_line(run, tmp_path, capsys):
