@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import textwrap
 from collections import defaultdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -17,6 +18,8 @@ from agent.rundir import CONFIG, METRICS, UnreadableFile, read_json_object, read
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
+
+TITLE_WIDTH = 70  # characters of a title line that fit the 7-inch figure
 
 
 def run_label(config: dict[str, Any]) -> str:
@@ -170,7 +173,8 @@ def plot(run_dirs: list[Path], out: Path, title: str | None = None) -> dict[str,
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left")
     if title:
-        ax.set_title(title)
+        # tight_layout fits the axes, not a title wider than the figure: wrap it instead.
+        ax.set_title(textwrap.fill(title, TITLE_WIDTH), fontsize=11)
     fig.tight_layout()
     save_png(fig, Path(out), dpi=120)
     return summary
