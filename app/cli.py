@@ -250,9 +250,12 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from app.sweep import load_spec, run_sweep
+    from app.sweep import load_spec, run_sweep, status_lines
 
     groups = load_spec(args.spec)
+    if args.status:
+        print("\n".join(status_lines(groups)))
+        return 0
     n = sum(len(g) for g in groups)
     print(f"sweep {args.spec}: {n} runs in {len(groups)} group(s), backend {args.backend}", file=sys.stderr)
     results = run_sweep(groups, args.backend, args.workers, args.address)
@@ -336,6 +339,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--workers", type=int, default=None, help="runs at once (default: CPU count)")
     p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
+    p.add_argument("--status", action="store_true", help="print where each run stands; start nothing")
     p = sub.add_parser("lab", help="start the browser lab (viser server)")
     p.add_argument(
         "--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)"

@@ -277,6 +277,48 @@ def load_spec(path: Path) -> list[list[RunSpec]]:
     return groups
 
 
+def run_status(run: RunSpec) -> dict[str, Any]:
+    """Where one run of a sweep stands, read from its files only (nothing starts).
+
+    A sweep outlasts a sitting: a session's stop cancels its runs, and a killed one still
+    says "running", so "stopped" covers both; rerunning the sweep continues them. "done" is
+    done at this spec's budget: a run finished at a smaller one is "stopped" too.
+    """
+    d = run.run_dir
+    try:
+        progress = rundir.read_json_object(d / rundir.PROGRESS)
+    except rundir.UnreadableFile:
+        progress = {}
+    episodes = progress.get("episodes") if isinstance(progress.get("episodes"), int) else 0
+    if run.done():
+        state = "done"
+    elif not runstate.has_resume(d) and not progress:
+        state = "not started"
+    elif progress.get("status") == rundir.RUNNING and rundir.owner_alive(progress, d):
+        state = "running"
+    elif progress.get("status") == rundir.FAILED:
+        state = "failed"
+    else:
+        state = "stopped"
+    lines = rundir.read_metrics(d / rundir.METRICS) if d.is_dir() else []
+    last = lines[-1]["test_success"] if lines else None
+    return {"run": run.name, "state": state, "episodes": episodes, "of": run.episodes, "test_success": last}
+
+
+def status_lines(groups: list[list[RunSpec]]) -> list[str]:
+    """A table of every run's `run_status`, then how many are done and how many episodes remain."""
+    rows = [run_status(r) for g in groups for r in g]
+    width = max(len(r["run"]) for r in rows)
+    out = [f"{'run':<{width}}  {'state':<11}  {'episodes':>15}  last test"]
+    for r in rows:
+        test = "-" if r["test_success"] is None else f"{r['test_success']:.2f}"
+        out.append(f"{r['run']:<{width}}  {r['state']:<11}  {r['episodes']:>6,} of {r['of']:>6,}  {test}")
+    done = sum(r["state"] == "done" for r in rows)
+    left = sum(max(r["of"] - r["episodes"], 0) for r in rows if r["state"] != "done")
+    out.append(f"{done} of {len(rows)} runs done; {left:,} episodes to go")
+    return out
+
+
 def _run_local(run: RunSpec, shared: bool = False) -> dict[str, Any]:
     if run.done():
         return {"run": run.name, "status": "done (skipped)"}

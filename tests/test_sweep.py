@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 import app.sweep
+from agent import runstate
 from agent.labels import paper_label, parse_label
+from app.cli import main
 from app.plot import load_curves, plot
 from app.sweep import load_spec, run_sweep
 from tests.conftest import REPO
@@ -305,3 +307,33 @@ def test_the_shared_flag_wins_over_a_specs_own_override(tmp_path):
     command = run.command(shared=True)
     flags = [command[i + 1] for i, a in enumerate(command) if a == "--actor-thread"]
     assert flags[-1] == "false"  # argparse takes the last
+
+
+def test_status_says_where_each_run_stands_and_starts_nothing(tmp_path):
+    from app.sweep import status_lines
+
+    out = tmp_path / "o"
+    groups = load_spec(write_spec(tmp_path, out, seeds=(0, 1, 2, 3, 4), episodes=4))
+    states = {0: ("done", 4), 1: ("cancelled", 2), 2: ("running", 2), 3: ("failed", 2)}
+    for seed, (status, episodes) in states.items():
+        run = groups[0][seed]
+        d = run.run_dir
+        (d / "resume").mkdir(parents=True)
+        runstate.write_config(d, run.config())
+        # seed 2's process is gone (a pid no process has): a killed run still says "running"
+        progress = {"status": status, "episodes": episodes, "pid": 2**22 + 1, "pid_start": 1}
+        (d / "progress.json").write_text(json.dumps(progress))
+        (d / "metrics.jsonl").write_text(json.dumps({"episodes": episodes, "test_success": 0.25}) + "\n")
+    lines = status_lines(groups)
+    got = {line.split()[0]: line.split()[1:3] for line in lines[1:-1]}
+    assert got == {
+        "reach-grip-futureactual-s0": ["done", "4"],
+        "reach-grip-futureactual-s1": ["stopped", "2"],
+        "reach-grip-futureactual-s2": ["stopped", "2"],
+        "reach-grip-futureactual-s3": ["failed", "2"],
+        "reach-grip-futureactual-s4": ["not", "started"],
+    }
+    assert lines[1].endswith("0.25") and lines[-2].endswith("-")
+    assert lines[-1] == "1 of 5 runs done; 10 episodes to go"
+    assert not (out / "reach-grip-futureactual-s4").exists()
+    assert main(["sweep", str(write_spec(tmp_path, out, seeds=(0, 1, 2, 3, 4), episodes=4)), "--status"]) == 0
