@@ -34,10 +34,11 @@ from agent.relabel import SOURCE_NAMES, goal_sources, reached_by_source, sample_
 from agent.replay import EpisodeBuffer
 
 EVAL_SEED_BASE = 1_000_003
+PENDING = "pending."  # resume/ tensors: update metrics a stop saved between evaluations
 
 
 class Cancelled(Exception):
-    """The run was asked to stop (SIGTERM); its last checkpoint stays, `--resume` goes on."""
+    """The run was asked to stop (SIGTERM); `--resume` goes on from what it saved."""
 
 
 class TrainingError(RuntimeError):
@@ -104,6 +105,11 @@ class Trainer:
         # Rows of each batch by goal source; sources are assigned by position (relabel.py).
         self.batch_sources = goal_sources(cfg.batch_size, cfg.mix)
         self.reached = np.zeros((3, 2), dtype=np.int64)  # since the last evaluation
+        # Set by a signal handler (the CLI's SIGTERM): the loop saves at the next batch
+        # boundary and stops, so a cancel loses nothing of what was trained.
+        self.stop_requested = False
+        self.saved_at: int | None = None  # episodes of the last state written to resume/
+        self.pending: list[dict[str, torch.Tensor]] = []  # update metrics a stop saved mid-interval
         if init is not None:
             tensors, loaded = runstate.read_transfer_source(Path(init), self.space)
             self.agent.load_policy_state(tensors, loaded["checkpoint"])
@@ -220,9 +226,12 @@ class Trainer:
     def run(self, progress: Callable[[Trainer, dict], None] | None = None) -> dict[str, Any]:
         """Train to `cfg.episodes`; progress.json ends as done, failed (with the error) or cancelled.
 
-        A cancel is SIGTERM, which the CLI turns into `Cancelled`; SIGKILL leaves
-        "running" behind, which readers see through: the recorded pid and start
-        time no longer name a live process (`agent.rundir.owner_alive`).
+        A cancel is SIGTERM: the CLI sets `stop_requested`, and the run saves its whole
+        state at the end of the batch of episodes under way and raises `Cancelled`, so
+        `--resume` goes on from there, as if it had not stopped (a second SIGTERM stops at
+        once, from the last save). SIGKILL leaves "running" behind, which readers see
+        through: the recorded pid and start time no longer name a live process
+        (`agent.rundir.owner_alive`).
         """
         self.run_dir.mkdir(parents=True, exist_ok=True)
         with runstate.exclusive(self.run_dir):
@@ -244,11 +253,15 @@ class Trainer:
         runstate.truncate_metrics(self.run_dir, self.episodes)
         runstate.write_config(self.run_dir, cfg)
         last: dict[str, Any] = {}
-        acc: list[dict[str, torch.Tensor]] = []
+        acc, self.pending = self.pending, []  # a stop between evaluations saved these
         updates_at_eval, steps_at_eval, wall_at_eval = self.agent.updates, self.env_steps, self.wall
         self._write_progress(rundir.RUNNING)
         try:
             while self.episodes < cfg.episodes:
+                if self.stop_requested:
+                    if self.saved_at != self.episodes:
+                        self.save(acc)
+                    raise Cancelled(f"stopped and saved at {self.episodes} episodes")
                 t0 = time.perf_counter()
                 self.collect_episodes(acc)
                 self.wall += time.perf_counter() - t0
@@ -355,20 +368,34 @@ class Trainer:
         for e, s in zip(self.envs, c["env_rngs"], strict=True):
             e.env.unwrapped.np_random.bit_generator.state = s
 
-    def save(self) -> None:
+    def save(self, pending: list[dict[str, torch.Tensor]] | None = None) -> None:
+        """`pending`: the update metrics since the last evaluation, when a stop saves between
+        evaluations; the next evaluation's line then averages the same values as a run that
+        never stopped (they go into resume/ as float32 arrays, exactly)."""
         counters = self.counters()
+        learner = self.agent.state()
+        if pending:
+            counters["reached"] = self.reached.tolist()
+            counters["pending"] = list(pending[0])  # in their order: the metrics line keeps it
+            learner |= {PENDING + k: torch.stack([m[k] for m in pending]).numpy() for k in pending[0]}
         runstate.save(
             self.run_dir,
             policy=self.agent.policy_state(),
-            learner=self.agent.state(),
+            learner=learner,
             replay=self.buffer.state(),
             counters=counters,
             meta=runstate.policy_meta(self.cfg, self.space, self.act_dim, counters),
         )
+        self.saved_at = self.episodes
 
     def load_resume(self) -> None:
         learner, replay, counters, source = runstate.read_resume(self.run_dir)
+        names = counters.get("pending", [])
+        if names:  # saved by a stop between evaluations
+            columns = [torch.from_numpy(learner.pop(PENDING + k)) for k in names]
+            self.pending = [dict(zip(names, row, strict=True)) for row in zip(*columns, strict=True)]
+            self.reached[:] = np.asarray(counters["reached"], dtype=np.int64)
         self.agent.load_state(learner, source, updates=counters["updates"])
         self.buffer.load_state(replay)
         self.load_counters(counters)
-        self.resumed_at = self.episodes
+        self.resumed_at = self.saved_at = self.episodes

@@ -160,7 +160,10 @@ def _train(args: argparse.Namespace) -> int:
                 )
 
     def cancel(signum: int, frame: object) -> None:
-        raise Cancelled(f"signal {signum}")
+        if trainer.stop_requested:  # asked twice: stop now, from the last save
+            raise Cancelled(f"signal {signum}")
+        trainer.stop_requested = True  # saved at the end of this batch of episodes, then stopped
+        print(f"stopping: saving {run_dir} at the end of this batch of episodes", file=sys.stderr)
 
     signal.signal(signal.SIGTERM, cancel)  # the lab's Cancel; progress.json then says "cancelled"
     try:

@@ -98,6 +98,38 @@ def test_resume_equals_an_uninterrupted_run(tmp_path, overlap, amp, actor_thread
     assert [m["critic_loss"] for m in a] == [m["critic_loss"] for m in b]
 
 
+@pytest.mark.parametrize(("amp", "actor_thread"), [("none", False), ("bf16", True)])
+def test_a_stop_between_evaluations_resumes_as_if_it_had_not_stopped(tmp_path, amp, actor_thread):
+    """A cancel saves at the end of the batch of episodes under way, with the update metrics
+    since the last evaluation: the resumed run's next line averages the same values."""
+    from agent.train import Cancelled
+
+    kw = dict(amp=amp, actor_thread=actor_thread, episodes=12, eval_every=4)
+    straight = Trainer(tiny(**kw), tmp_path / "a")
+    straight.run()
+
+    def stop_at_6(t, last):
+        if t.episodes == 6:  # mid-interval: the last evaluation was at 4, the next is at 8
+            t.stop_requested = True
+
+    first = Trainer(tiny(**kw), tmp_path / "b")
+    with pytest.raises(Cancelled, match="saved at 6 episodes"):
+        first.run(stop_at_6)
+    assert json.loads((tmp_path / "b" / "progress.json").read_text())["status"] == "cancelled"
+    second = Trainer(tiny(**kw), tmp_path / "b")
+    second.load_resume()
+    assert second.episodes == 6 and second.agent.updates == first.agent.updates and second.pending
+    second.run()
+    for p, q in zip(straight.agent.actor.parameters(), second.agent.actor.parameters(), strict=True):
+        torch.testing.assert_close(p, q, rtol=0, atol=0)
+
+    def lines(d):
+        text = (tmp_path / d / "metrics.jsonl").read_text()
+        return [[(k, v) for k, v in json.loads(x).items() if not k.endswith("_s")] for x in text.splitlines()]
+
+    assert lines("a") == lines("b")  # losses and reached shares included, to the last digit and in order
+
+
 def test_overlap_keeps_the_update_ratio_and_the_buffer(tmp_path):
     """The collector thread changes who acts, never how much is learned or from what."""
     runs = {}

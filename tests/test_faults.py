@@ -61,3 +61,24 @@ def test_kill_9_at_random_moments(tmp_path):
     episodes = [json.loads(x)["episodes"] for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert episodes == sorted(set(episodes))
     assert not [p for p in os.listdir(run) if ".new." in p or ".tmp." in p]
+
+
+def test_sigterm_saves_what_was_trained_since_the_last_evaluation(tmp_path):
+    """A cancel (the lab's, a session's stop) saves at the end of the batch under way: with
+    evaluations far apart, the saved state is past the last one, and --resume goes on there."""
+    run = tmp_path / "run"
+    args = [*TINY, "--eval-every", "1000", "--out", str(run)]  # later flags win: no save before 1,000
+    proc = subprocess.Popen(
+        train_command("reach", "grip", "futureactual", 0, "cpu", 5000, args),
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    assert _wait_progress(run, 6, proc), proc.stderr.read().decode()[-2000:]
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=120) == 143
+    assert b"stopping: saving" in proc.stderr.read()
+    progress = json.loads((run / "progress.json").read_text())
+    saved = read_tensor_dir(resolve_checkpoint(run / "resume"))[1]["counters"]["episodes"]
+    assert progress["status"] == "cancelled" and saved == progress["episodes"] >= 6
+    assert load_policy(run).meta["episodes"] == saved  # the checkpoint is that state's policy
