@@ -259,7 +259,8 @@ class Trainer:
         try:
             while self.episodes < cfg.episodes:
                 if self.stop_requested:
-                    if self.saved_at != self.episodes:
+                    if self.saved_at != self.episodes and self.episodes > 0:
+                        self._mean_losses(acc)  # a diverged run keeps its last good state
                         self.save(acc)
                     raise Cancelled(f"stopped and saved at {self.episodes} episodes")
                 t0 = time.perf_counter()
@@ -286,14 +287,20 @@ class Trainer:
         self._write_progress(rundir.DONE, last)
         return last
 
-    def _evaluate_and_save(self, acc, updates0: int, steps0: int, wall0: float) -> dict[str, Any]:
+    @staticmethod
+    def _mean_losses(acc: list[dict[str, torch.Tensor]]) -> dict[str, float]:
+        """Each update metric's mean since the last evaluation; non-finite ones stop the run
+        before anything is saved, so the last good state stays the one on disk."""
         losses = {}
-        if acc:
-            for key in acc[0]:
-                v = torch.stack([m[key] for m in acc]).mean().item()
-                if not math.isfinite(v):
-                    raise TrainingError(f"{key} became {v}; stopping with the last good checkpoint")
-                losses[key] = v
+        for key in acc[0] if acc else ():
+            v = torch.stack([m[key] for m in acc]).mean().item()
+            if not math.isfinite(v):
+                raise TrainingError(f"{key} became {v}; stopping with the last good checkpoint")
+            losses[key] = v
+        return losses
+
+    def _evaluate_and_save(self, acc, updates0: int, steps0: int, wall0: float) -> dict[str, Any]:
+        losses = self._mean_losses(acc)
         t0 = time.perf_counter()
         n_eval = self.cfg.eval_episodes
         ev = self.evaluate(n_eval, EVAL_SEED_BASE + self.evals * n_eval)
@@ -352,7 +359,8 @@ class Trainer:
             "updates": self.agent.updates,
             "evals": self.evals,
             "first_reset": self.first_reset,
-            "train_successes": self.train_successes[-1000:],
+            # At least the window the next evaluation averages (a stop may save mid-interval).
+            "train_successes": self.train_successes[-max(1000, self.cfg.eval_every, self.cfg.n_envs) :],
             "rng": self.rng.bit_generator.state,
             "collect_rng": self.collect_rng.bit_generator.state,
             "env_rngs": [e.env.unwrapped.np_random.bit_generator.state for e in self.envs],
@@ -377,7 +385,7 @@ class Trainer:
         if pending:
             counters["reached"] = self.reached.tolist()
             counters["pending"] = list(pending[0])  # in their order: the metrics line keeps it
-            learner |= {PENDING + k: torch.stack([m[k] for m in pending]).numpy() for k in pending[0]}
+            learner |= {PENDING + k: torch.stack([m[k] for m in pending]).cpu().numpy() for k in pending[0]}
         runstate.save(
             self.run_dir,
             policy=self.agent.policy_state(),
@@ -392,7 +400,7 @@ class Trainer:
         learner, replay, counters, source = runstate.read_resume(self.run_dir)
         names = counters.get("pending", [])
         if names:  # saved by a stop between evaluations
-            columns = [torch.from_numpy(learner.pop(PENDING + k)) for k in names]
+            columns = [torch.from_numpy(learner.pop(PENDING + k)).to(self.agent.device) for k in names]
             self.pending = [dict(zip(names, row, strict=True)) for row in zip(*columns, strict=True)]
             self.reached[:] = np.asarray(counters["reached"], dtype=np.int64)
         self.agent.load_state(learner, source, updates=counters["updates"])

@@ -160,18 +160,20 @@ def _train(args: argparse.Namespace) -> int:
                 )
 
     def cancel(signum: int, frame: object) -> None:
+        # Only a flag: the loop saves at the end of the batch of episodes under way, then
+        # stops (nothing printed here: a handler may run inside a write to stderr).
         if trainer.stop_requested:  # asked twice: stop now, from the last save
             raise Cancelled(f"signal {signum}")
-        trainer.stop_requested = True  # saved at the end of this batch of episodes, then stopped
-        print(f"stopping: saving {run_dir} at the end of this batch of episodes", file=sys.stderr)
+        trainer.stop_requested = True
 
-    signal.signal(signal.SIGTERM, cancel)  # the lab's Cancel; progress.json then says "cancelled"
+    previous = signal.signal(signal.SIGTERM, cancel)  # the lab's Cancel: progress.json says "cancelled"
     try:
         last = trainer.run(progress)
-    except Cancelled:
-        print(f"cancelled: {run_dir} (continue it with --resume {run_dir})", file=sys.stderr)
+    except Cancelled as e:
+        print(f"cancelled, {e}: {run_dir} (continue it with --resume {run_dir})", file=sys.stderr)
         return 143
     finally:
+        signal.signal(signal.SIGTERM, previous)  # a SIGTERM after the run just ends the process
         if bar is not None:
             bar.close()
     print(json.dumps({"run_dir": str(run_dir), **last}))

@@ -31,7 +31,10 @@ from app.paths import REPO
 from app.train_process import train_command, train_config
 
 MAX_EPISODES = 100_000
-CANCEL_GRACE_S = 30.0  # SIGTERM, then SIGKILL if the trainer has not exited by then
+#: SIGTERM, then SIGKILL if the trainer has not exited by then. It saves at the end of the
+#: batch of episodes under way first: a paper-preset batch (12 envs, 300 gradient steps) on a
+#: core shared with other jobs, then a replay buffer of up to 1M transitions to write.
+CANCEL_GRACE_S = 300.0
 DEFAULT_AGENT = "push-objgrip-futureactual"
 #: Goal spaces an env's first agent is picked from, the paper's choice first.
 PREFERRED_SPACES = ("objgrip", "obj-0.03", "grip", "all", "obj")
@@ -241,6 +244,8 @@ class JobManager:
         with self.lock:
             proc = self.procs.get(name)
             if proc is not None and proc.poll() is None:
+                if name in self.cancelled:  # a second SIGTERM would stop it before its save
+                    raise ValueError(f"job {name} is already stopping (it saves at the end of its batch)")
                 self.cancelled.add(name)
                 os.killpg(proc.pid, signal.SIGTERM)  # our child leads its own process group
             else:

@@ -326,7 +326,9 @@ def _run_local(run: RunSpec, shared: bool = False) -> dict[str, Any]:
     with open(run.run_dir.parent / f"{run.name}.log", "ab") as log:
         env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE"}
         code = subprocess.call(run.command(shared), stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env)
-    return {"run": run.name, "status": "done" if code == 0 else f"failed (exit {code})"}
+    # 143: the run was sent SIGTERM (a session's stop), saved and stopped; a rerun goes on with it
+    stopped = "cancelled (saved; rerun the sweep to continue)"
+    return {"run": run.name, "status": {0: "done", 143: stopped}.get(code, f"failed (exit {code})")}
 
 
 def _report(futures: list[Future]) -> list[dict[str, Any]]:

@@ -6,13 +6,14 @@ import numpy as np
 import pytest
 import torch
 
+from agent import runstate
 from agent.checkpoint import WEIGHTS, CheckpointError, read_meta
 from agent.config import cpu
 from agent.envs import make_env
 from agent.evaluate import evaluate_policy
 from agent.goals import goal_space
 from agent.policy import load_policy
-from agent.train import Trainer
+from agent.train import Cancelled, Trainer
 
 
 def tiny(env="reach", goal="grip", **kw):
@@ -98,13 +99,13 @@ def test_resume_equals_an_uninterrupted_run(tmp_path, overlap, amp, actor_thread
     assert [m["critic_loss"] for m in a] == [m["critic_loss"] for m in b]
 
 
-@pytest.mark.parametrize(("amp", "actor_thread"), [("none", False), ("bf16", True)])
-def test_a_stop_between_evaluations_resumes_as_if_it_had_not_stopped(tmp_path, amp, actor_thread):
+@pytest.mark.parametrize(
+    ("amp", "actor_thread", "overlap"), [("none", False, False), ("bf16", True, False), ("none", False, True)]
+)
+def test_a_stop_between_evaluations_resumes_as_if_it_had_not_stopped(tmp_path, amp, actor_thread, overlap):
     """A cancel saves at the end of the batch of episodes under way, with the update metrics
     since the last evaluation: the resumed run's next line averages the same values."""
-    from agent.train import Cancelled
-
-    kw = dict(amp=amp, actor_thread=actor_thread, episodes=12, eval_every=4)
+    kw = dict(amp=amp, actor_thread=actor_thread, overlap=overlap, episodes=12, eval_every=4)
     straight = Trainer(tiny(**kw), tmp_path / "a")
     straight.run()
 
@@ -128,6 +129,31 @@ def test_a_stop_between_evaluations_resumes_as_if_it_had_not_stopped(tmp_path, a
         return [[(k, v) for k, v in json.loads(x).items() if not k.endswith("_s")] for x in text.splitlines()]
 
     assert lines("a") == lines("b")  # losses and reached shares included, to the last digit and in order
+
+
+def test_a_stop_saves_nothing_diverged_and_nothing_twice(tmp_path):
+    from agent.train import TrainingError
+
+    t = Trainer(tiny(episodes=12, eval_every=4), tmp_path / "r")
+    saves = []
+    save = t.save
+    t.save = lambda *a: saves.append(t.episodes) or save(*a)
+
+    def stop_at_4(t, last):  # just evaluated and saved: the stop writes nothing more
+        t.stop_requested = t.episodes == 4
+
+    with pytest.raises(Cancelled):
+        t.run(stop_at_4)
+    assert saves == [4]
+    t = Trainer(tiny(episodes=12, eval_every=4), tmp_path / "r")
+    t.load_resume()
+    t.save = lambda *a: saves.append(t.episodes) or save(*a)
+    update = t.agent.update
+    t.agent.update = lambda batch: {**update(batch), "critic_loss": torch.tensor(float("nan"))}
+    with pytest.raises(TrainingError, match="critic_loss became nan"):
+        t.run(lambda t, last: setattr(t, "stop_requested", t.episodes == 6))  # diverged by then
+    assert saves == [4]  # the state on disk is still the last good one
+    assert runstate.resume_episodes(tmp_path / "r") == 4
 
 
 def test_overlap_keeps_the_update_ratio_and_the_buffer(tmp_path):

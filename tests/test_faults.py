@@ -77,8 +77,10 @@ def test_sigterm_saves_what_was_trained_since_the_last_evaluation(tmp_path):
     assert _wait_progress(run, 6, proc), proc.stderr.read().decode()[-2000:]
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=120) == 143
-    assert b"stopping: saving" in proc.stderr.read()
     progress = json.loads((run / "progress.json").read_text())
-    saved = read_tensor_dir(resolve_checkpoint(run / "resume"))[1]["counters"]["episodes"]
+    counters = read_tensor_dir(resolve_checkpoint(run / "resume"))[1]["counters"]
+    saved = counters["episodes"]
     assert progress["status"] == "cancelled" and saved == progress["episodes"] >= 6
+    assert f"stopped and saved at {saved} episodes".encode() in proc.stderr.read()
+    assert counters["pending"] == ["critic_loss", "actor_loss", "q"]  # the updates since the start
     assert load_policy(run).meta["episodes"] == saved  # the checkpoint is that state's policy
