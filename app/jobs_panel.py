@@ -44,6 +44,17 @@ def goal_options(env: str) -> list[str]:
     return [s.replace("obj-<eps>", "obj-0.03") for s in space_names(env)]
 
 
+def mark_dot(xs: np.ndarray, curve: np.ndarray, episodes: float) -> np.ndarray:
+    """The "checkpoint shown" series: one point at the checkpoint's episodes, on the curve. A
+    checkpoint newer than the last metrics line (a cancel saves between evaluations) sits at
+    the last tested level, 0 before any test."""
+    dot = np.where(xs == episodes, curve, np.nan)
+    if np.all(np.isnan(dot)):
+        tested = curve[~np.isnan(curve)]
+        dot = np.where(xs == episodes, tested[-1] if tested.size else 0.0, np.nan)
+    return dot
+
+
 class JobsPanel:
     def __init__(
         self,
@@ -258,10 +269,7 @@ class JobsPanel:
         ]
         if mark is not None and mark[0] in [j.name for j in jobs]:
             k = [j.name for j in jobs].index(mark[0])
-            dot = np.where(xs == mark[1], ys[k], np.nan)
-            if np.all(np.isnan(dot)):  # the checkpoint is newer than the last metrics line
-                dot = np.where(xs == mark[1], 0.0, np.nan)
-            ys.append(dot)
+            ys.append(mark_dot(xs, ys[k], mark[1]))
             series.append(
                 uplot.Series(
                     label="checkpoint shown",

@@ -555,7 +555,8 @@ class Session:
             stamp = policy_stamp(self.agents.path(name))
         except (CheckpointError, OSError, ValueError):
             self.show_message(
-                f"Watching **{escape(run)}**: no checkpoint yet (one comes with each evaluation)"
+                f"Watching **{escape(run)}**: no checkpoint yet "
+                "(one comes with each evaluation, and with a cancel)"
             )
             return
         if stamp == self.watched_stamp:

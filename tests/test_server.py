@@ -594,6 +594,16 @@ def test_the_agent_card_shows_what_the_agent_is(lab):
         s.close()
 
 
+def test_the_checkpoint_dot_sits_on_the_curve_or_at_its_last_tested_level():
+    from app.jobs_panel import mark_dot
+
+    xs = np.array([2.0, 4.0, 5.0])
+    curve = np.array([0.25, 0.5, np.nan])  # episode 5: a checkpoint a cancel saved, untested
+    np.testing.assert_array_equal(mark_dot(xs, curve, 4.0), [np.nan, 0.5, np.nan])
+    np.testing.assert_array_equal(mark_dot(xs, curve, 5.0), [np.nan, np.nan, 0.5])
+    np.testing.assert_array_equal(mark_dot(xs, np.full(3, np.nan), 5.0), [np.nan, np.nan, 0.0])
+
+
 def test_watch_a_job_learn_loads_each_new_checkpoint(lab):
     name = lab.jobs.launch(JobSpec(env="reach", goal="grip", episodes=5000, extra_args=TINY))
     s = session(lab)
