@@ -92,8 +92,8 @@ def _own_init(config: dict[str, Any], dest: Path) -> None:
     """A continuation of the agent it replaces would name itself as its start: say which one.
 
     The hash the run recorded when it loaded its source is the one it started from; the
-    agent at `dest` now is only that one if nobody shipped there since (runs from before
-    session 13 recorded none)."""
+    agent at `dest` now is only that one if nobody shipped there since (older runs recorded
+    no hash: then the one at `dest` is named)."""
     extra = config.get("extra")
     init = extra.get("init") if isinstance(extra, dict) else None
     if isinstance(init, str) and dest.is_dir() and Path(init).resolve() == dest.resolve():

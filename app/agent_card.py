@@ -32,7 +32,7 @@ def _text(d: dict[str, Any], key: str, missing: str = "?") -> str:
 
 
 def _loaded(source: Any) -> str:
-    """What the trainer loaded from the source (runs since session 13 record it): the path may
+    """What the trainer loaded from the source (older runs did not record it): the path may
     hold another agent by now, the weights' hash and episode count say which one it was."""
     if not isinstance(source, dict) or not isinstance(source.get("sha256"), str):
         return ""
