@@ -177,10 +177,10 @@ class JobsPanel:
             spec = self.spec()
             name = self.jobs.launch(spec, owner=self.client.client_id)
             asked = whole_number(self.episodes.value, "episodes", 1, MAX_EPISODES)
-            rounded = (
-                "" if spec.episodes == asked else f" ({spec.episodes} episodes: whole batches of its envs)"
-            )
-            self.message(f"Started job **{escape(name)}**{rounded}")
+            rounded = "" if spec.episodes == asked else f" (whole batches of its envs; {asked} asked)"
+            # The count always: a field left showing text the number input refused ("abc")
+            # still holds the last number it took, and that is what runs.
+            self.message(f"Started job **{escape(name)}**: {spec.episodes} episodes{rounded}")
         except (ValueError, CheckpointError) as e:
             self.message(f"**Refused:** {escape(str(e))}")
         self.refresh()

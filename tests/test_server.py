@@ -227,6 +227,20 @@ def test_jobs_panel_launches_from_the_gui_and_lists_the_new_agent(lab):
         assert panel.curve.visible
         legend = panel.curve.series[1]["label"]  # long names keep their seed and time stamp
         assert len(legend) <= 40 and legend.endswith(name[-20:])
+        # The message says how many episodes run, whatever the field shows.
+        launched = []
+        real_launch = lab.jobs.launch
+        lab.jobs.launch = lambda spec, owner=None: launched.append(spec) or "reach-job"
+        try:
+            panel.episodes.value = 3
+            panel._launch()
+        finally:
+            lab.jobs.launch = real_launch
+        n = train_config(launched[0]).n_envs
+        assert launched[0].episodes == n  # whole batches
+        assert f"Started job **reach-job**: {n} episodes (whole batches of its envs; 3 asked)" in (
+            s.message.content
+        )
         panel.kind.value = "transfer"
         panel._kind_changed()
         assert panel.env.value == "pushandreach" and panel.source.visible
