@@ -320,3 +320,36 @@ def test_cancel_of_a_running_job_is_recorded_by_the_trainer(lab):
     lab.jobs.cancel(name)
     assert json.loads(progress.read_text())["status"] == "cancelled"
     assert {j.name: j.status for j in lab.jobs.list(fresh=True)}[name] == "cancelled"
+
+
+def test_a_second_cancel_while_the_first_saves_is_refused(lab, monkeypatch):
+    """A second SIGTERM makes a trainer stop at once, from its last save: while the first
+    cancel's save is under way, the lab sends none."""
+    import app.jobs
+
+    sent, stopping = [], threading.Event()
+
+    class Saving:  # a child that takes its time to save and exit
+        pid = 4242
+
+        def poll(self):
+            return None if not stopping.is_set() else 143
+
+        def wait(self, timeout=None):
+            stopping.wait(timeout)
+            return 143
+
+        def kill(self):
+            stopping.set()
+
+    (lab.runs_dir / "job").mkdir(parents=True)
+    lab.jobs.procs["job"] = Saving()
+    monkeypatch.setattr(app.jobs.os, "killpg", lambda pid, sig: sent.append((pid, sig)))
+    first = threading.Thread(target=lab.jobs.cancel, args=("job",))
+    first.start()
+    assert wait_for(lambda: sent, 10)
+    with pytest.raises(ValueError, match="already stopping"):
+        lab.jobs.cancel("job")
+    stopping.set()
+    first.join(10)
+    assert len(sent) == 1
