@@ -13,6 +13,7 @@ import errno
 import json
 import os
 import stat
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -124,6 +125,53 @@ def read_metrics(path: Path) -> list[dict[str, Any]]:
         ):
             out.append(m)
     return out
+
+
+@dataclass(frozen=True)
+class Progress:
+    """How far a run is, as its `progress.json` says.
+
+    Sweeps, figures and benches all ask "finished, and how far?" of runs that may be
+    mid-write, damaged or never started; one reader answers them all, so they agree.
+    A missing or unreadable record reads as nothing (no status, 0 episodes).
+    """
+
+    record: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def status(self) -> str | None:
+        status = self.record.get("status")
+        return status if isinstance(status, str) else None
+
+    @property
+    def episodes(self) -> int:
+        return _count(self.record.get("episodes")) or 0
+
+    @property
+    def total(self) -> int | None:
+        return _count(self.record.get("total_episodes"))
+
+    def finished(self, at_least: int = 0) -> bool:
+        """Done, with at least `at_least` episodes: a run done at a smaller budget grows by `--resume`."""
+        return self.status == DONE and self.episodes >= at_least
+
+    def how_far(self) -> str:
+        """E.g. "1,704 of 4,000 episodes", or "not started" when the record says no total."""
+        if self.total is None or _count(self.record.get("episodes")) is None:
+            return "not started"
+        return f"{self.episodes:,} of {self.total:,} episodes"
+
+
+def _count(value: Any) -> int | None:
+    return value if isinstance(value, int) and not isinstance(value, bool) else None
+
+
+def read_progress(run_dir: Path) -> Progress:
+    """The run's `Progress`; never raises for a missing, damaged or odd file."""
+    try:
+        return Progress(read_json_object(Path(run_dir) / PROGRESS))
+    except UnreadableFile:
+        return Progress()
 
 
 def progress_record(status: str, pid: int, **fields: Any) -> dict[str, Any]:

@@ -249,10 +249,7 @@ class JobManager:
                 self.cancelled.add(name)
                 os.killpg(proc.pid, signal.SIGTERM)  # our child leads its own process group
             else:
-                try:
-                    progress = rundir.read_json_object(path / rundir.PROGRESS)
-                except rundir.UnreadableFile:
-                    progress = {}
+                progress = rundir.read_progress(path).record
                 if not rundir.owner_alive(progress, path):
                     raise ValueError(f"job {name} is not running (its process is gone)")
                 self.cancelled.add(name)

@@ -110,12 +110,7 @@ class RunSpec:
         is a multiple of `eval_every`; otherwise it carries one extra evaluation at the
         old end, which shifts the seeds of the evaluations after it.
         """
-        try:
-            progress = rundir.read_json_object(self.run_dir / rundir.PROGRESS)
-        except rundir.UnreadableFile:
-            return False
-        episodes = progress.get("episodes")
-        return progress.get("status") == "done" and isinstance(episodes, int) and episodes >= self.episodes
+        return rundir.read_progress(self.run_dir).finished(self.episodes)
 
 
 #: Each axis value's type, and what an error says it must be.
@@ -285,24 +280,26 @@ def run_status(run: RunSpec) -> dict[str, Any]:
     done at this spec's budget: a run finished at a smaller one is "stopped" too.
     """
     d = run.run_dir
-    try:
-        progress = rundir.read_json_object(d / rundir.PROGRESS)
-    except rundir.UnreadableFile:
-        progress = {}
-    episodes = progress.get("episodes") if isinstance(progress.get("episodes"), int) else 0
-    if run.done():
+    progress = rundir.read_progress(d)
+    if progress.finished(run.episodes):
         state = "done"
-    elif not runstate.has_resume(d) and not progress:
+    elif not runstate.has_resume(d) and not progress.record:
         state = "not started"
-    elif progress.get("status") == rundir.RUNNING and rundir.owner_alive(progress, d):
+    elif progress.status == rundir.RUNNING and rundir.owner_alive(progress.record, d):
         state = "running"
-    elif progress.get("status") == rundir.FAILED:
+    elif progress.status == rundir.FAILED:
         state = "failed"
     else:
         state = "stopped"
     lines = rundir.read_metrics(d / rundir.METRICS) if d.is_dir() else []
     last = lines[-1]["test_success"] if lines else None
-    return {"run": run.name, "state": state, "episodes": episodes, "of": run.episodes, "test_success": last}
+    return {
+        "run": run.name,
+        "state": state,
+        "episodes": progress.episodes,
+        "of": run.episodes,
+        "test_success": last,
+    }
 
 
 def status_lines(groups: list[list[RunSpec]]) -> list[str]:

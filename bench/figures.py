@@ -123,16 +123,11 @@ def growth(run: Path) -> tuple[bool, str]:
     unfinished all the same, and its sweep continues it, as it does a cancelled one (a
     session's stop cancels its runs). One that failed says so: it needs a look first.
     """
-    try:
-        progress = rundir.read_json_object(run / rundir.PROGRESS)
-    except rundir.UnreadableFile:
-        progress = {}
-    status, done, total = progress.get("status"), progress.get("episodes"), progress.get("total_episodes")
-    known = isinstance(done, int) and isinstance(total, int)
-    far = f"{done:,} of {total:,} episodes" if known else "not started"
-    if status == rundir.FAILED:
+    progress = rundir.read_progress(run)
+    far = progress.how_far()
+    if progress.status == rundir.FAILED:
         far = f"failed at {far}"
-    return status == rundir.DONE, far
+    return progress.finished(), far
 
 
 def block(runs: tuple[str, ...], png: str, title: str, spec: str) -> list[str] | None:

@@ -80,11 +80,9 @@ def by_seed(runs: list[Path]) -> tuple[dict[str, Any], dict[int, Path]]:
     configs: dict[int, dict[str, Any]] = {}
     seeds: dict[int, Path] = {}
     for run in runs:
-        progress = rundir.read_json_object(run / rundir.PROGRESS)
-        if progress.get("status") != rundir.DONE:
-            raise ValueError(
-                f"{run}: not finished ({progress.get('status')} at {progress.get('episodes')} episodes)"
-            )
+        progress = rundir.read_progress(run)
+        if not progress.finished():
+            raise ValueError(f"{run}: not finished ({progress.status or 'no record'}, {progress.how_far()})")
         config = rundir.read_json_object(run / rundir.CONFIG)
         seed = config.get("seed")
         if not isinstance(seed, int):

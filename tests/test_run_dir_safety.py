@@ -8,7 +8,7 @@ import threading
 import pytest
 
 from agent import checkpoint as ckpt
-from agent import runstate
+from agent import rundir, runstate
 from agent.train import Trainer
 from app.cli import main
 from tests.conftest import snapshot, tiny_config
@@ -179,3 +179,31 @@ def test_every_tensor_the_learner_saves_for_a_policy_is_one_the_loader_accepts(f
     tensors, _ = ckpt.read_tensor_dir(finished / "checkpoint")
     assert {k.split(".")[0] for k in tensors} == {*ckpt.POLICY_PARTS, *ckpt.NORMALIZERS}
     assert load_policy(finished).critic is not None
+
+
+@pytest.mark.parametrize(
+    "content, finished_at_4000, far",
+    [
+        (None, False, "not started"),
+        ("{", False, "not started"),  # being written, or damaged
+        ("[1]", False, "not started"),
+        ('{"status": "running", "episodes": 1704, "total_episodes": 4000}', False, "1,704 of 4,000 episodes"),
+        ('{"status": "done", "episodes": 2000, "total_episodes": 2000}', False, "2,000 of 2,000 episodes"),
+        ('{"status": "done", "episodes": 4000, "total_episodes": 4000}', True, "4,000 of 4,000 episodes"),
+        ('{"status": "done", "episodes": true, "total_episodes": 4000}', False, "not started"),
+    ],
+)
+def test_one_reader_says_how_far_a_run_is_whatever_its_progress_file_holds(
+    tmp_path, content, finished_at_4000, far
+):
+    if content is not None:
+        (tmp_path / rundir.PROGRESS).write_text(content)
+    progress = rundir.read_progress(tmp_path)
+    assert progress.finished(4000) is finished_at_4000
+    assert progress.how_far() == far
+    assert progress.finished() is (progress.status == rundir.DONE)
+
+
+def test_the_progress_reader_does_not_block_on_a_fifo(tmp_path):
+    os.mkfifo(tmp_path / rundir.PROGRESS)
+    assert rundir.read_progress(tmp_path).record == {}
