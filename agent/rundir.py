@@ -162,6 +162,38 @@ class Progress:
         return f"{self.episodes:,} of {self.total:,} episodes"
 
 
+def pace(metrics: list[dict[str, Any]], now: dict[str, Any] | None = None, points: int = 5) -> float | None:
+    """Episodes per second of the run's own wall time, over its last `points` evaluations and
+    `now` (its progress record, written after every batch, so one evaluation is enough).
+
+    Why from the files and not the clock: a run's `wall_s` counts only the time it trained
+    (it survives a resume, and a stopped run's pause is not in it), so the estimate is what
+    the run will take once it runs, whenever that is. Never from episode 0: the warm-up
+    episodes train nothing and would make every estimate too short. None when there are
+    not two timed points to measure between.
+    """
+    timed = [m for m in [*metrics[-points:], now or {}] if _timed(m)]
+    if len(timed) < 2:
+        return None
+    episodes, seconds = timed[-1]["episodes"] - timed[0]["episodes"], timed[-1]["wall_s"] - timed[0]["wall_s"]
+    return episodes / seconds if episodes > 0 and seconds > 0 else None
+
+
+def _timed(m: dict[str, Any]) -> bool:
+    return all(
+        isinstance(m.get(k), int | float) and not isinstance(m.get(k), bool) for k in ("episodes", "wall_s")
+    )
+
+
+def duration(seconds: float) -> str:
+    """A rough human duration ("40 s", "12 min", "3.5 h"): an estimate, so no false precision."""
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 90 * 60:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
 def _count(value: Any) -> int | None:
     return value if isinstance(value, int) and not isinstance(value, bool) else None
 

@@ -16,10 +16,11 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
+from agent import rundir
 from agent.checkpoint import CheckpointError
 from agent.config import PRESETS, RELABEL_STRATEGIES
 from agent.goals import ENVS, space_names
-from app.jobs import MAX_EPISODES, Agents, JobManager, JobSpec
+from app.jobs import MAX_EPISODES, Agents, JobInfo, JobManager, JobSpec
 from app.markdown import code_block, escape
 from app.train_process import train_config
 from app.widgets import choice, on_user_update, whole_number
@@ -42,6 +43,20 @@ def short_name(name: str, width: int = 40) -> str:
 def goal_options(env: str) -> list[str]:
     """The goal spaces a job may ask for, with the paper's epsilon for `obj-<eps>`."""
     return [s.replace("obj-<eps>", "obj-0.03") for s in space_names(env)]
+
+
+def time_left(job: JobInfo) -> str:
+    """A running job's remaining time at its recent pace ("~12 min"), else "-": a user
+    deciding whether to wait for a job, or cancel it, wants this more than a percentage."""
+    pace = rundir.pace(job.metrics, job.progress)
+    total = job.progress.get("total_episodes") or job.config.get("episodes")
+    try:  # the files are anyone's: an odd count shows no estimate rather than an error
+        left = float(total) - float(job.progress.get("episodes", 0))
+    except (TypeError, ValueError):
+        return "-"
+    if job.status != "running" or pace is None or not 0 < left < float("inf"):
+        return "-"
+    return "~" + rundir.duration(left / pace)
 
 
 def mark_dot(xs: np.ndarray, curve: np.ndarray, episodes: float) -> np.ndarray:
@@ -228,12 +243,13 @@ class JobsPanel:
         if not jobs:
             self.status.content = "No jobs yet."
             return
-        rows = ["| job | status | episodes | test success |", "|---|---|---|---|"]
+        rows = ["| job | status | episodes | test success | time left |", "|---|---|---|---|---|"]
         for j in jobs[-8:]:
             succ = f"{j.metrics[-1]['test_success']:.2f}" if j.metrics else "-"
             total = j.progress.get("total_episodes", j.config.get("episodes", "?"))
             done = j.progress.get("episodes", 0)
-            rows.append(f"| {escape(j.name)} | {escape(j.status)} | {escape(f'{done}/{total}')} | {succ} |")
+            counts = escape(f"{done}/{total}")
+            rows.append(f"| {escape(j.name)} | {escape(j.status)} | {counts} | {succ} | {time_left(j)} |")
         errors = [
             f"**{escape(j.name)} failed:**\n{code_block(j.error)}"
             for j in jobs[-8:]

@@ -292,28 +292,54 @@ def run_status(run: RunSpec) -> dict[str, Any]:
     else:
         state = "stopped"
     lines = rundir.read_metrics(d / rundir.METRICS) if d.is_dir() else []
-    last = lines[-1]["test_success"] if lines else None
     return {
         "run": run.name,
         "state": state,
         "episodes": progress.episodes,
         "of": run.episodes,
-        "test_success": last,
+        "test_success": lines[-1]["test_success"] if lines else None,
+        "pace": rundir.pace(lines, progress.record),  # episodes a second while it trains; None: unmeasured
     }
 
 
 def status_lines(groups: list[list[RunSpec]]) -> list[str]:
-    """A table of every run's `run_status`, then how many are done and how many episodes remain."""
+    """A table of every run's `run_status`, then how many are done, how many episodes remain,
+    and roughly how long they take: a sweep that outlasts sittings is planned in hours."""
     rows = [run_status(r) for g in groups for r in g]
     width = max(len(r["run"]) for r in rows)
-    out = [f"{'run':<{width}}  {'state':<11}  {'episodes':>15}  last test"]
+    out = [f"{'run':<{width}}  {'state':<11}  {'episodes':>15}  last test  time left"]
     for r in rows:
         test = "-" if r["test_success"] is None else f"{r['test_success']:.2f}"
-        out.append(f"{r['run']:<{width}}  {r['state']:<11}  {r['episodes']:>6,} of {r['of']:>6,}  {test}")
+        unfinished = r["state"] != "done" and r["pace"]
+        eta = rundir.duration((r["of"] - r["episodes"]) / r["pace"]) if unfinished else "-"
+        out.append(
+            f"{r['run']:<{width}}  {r['state']:<11}  {r['episodes']:>6,} of {r['of']:>6,}  {test:>9}  {eta}"
+        )
     done = sum(r["state"] == "done" for r in rows)
     left = sum(max(r["of"] - r["episodes"], 0) for r in rows if r["state"] != "done")
-    out.append(f"{done} of {len(rows)} runs done; {left:,} episodes to go")
+    out.append(f"{done} of {len(rows)} runs done; {left:,} episodes to go{sweep_eta(rows, left)}")
     return out
+
+
+def sweep_eta(rows: list[dict[str, Any]], left: int) -> str:
+    """ ", about 9.7 h at ..." for the episodes left, or "" when no run has a measured pace.
+
+    Running runs together are the sweep's present throughput (its workers share the
+    machine), so their summed pace prices the rest; with none running, one run at a
+    time at the mean measured pace is what rerunning the sweep with one worker costs.
+    """
+    running = [r["pace"] for r in rows if r["state"] == "running" and r["pace"]]
+    if left <= 0:
+        return ""
+    if running:
+        rate = sum(running)
+        how = f"the pace of the {len(running)} running run{'s' if len(running) > 1 else ''}"
+    else:
+        measured = [r["pace"] for r in rows if r["pace"]]
+        if not measured:
+            return ""
+        rate, how = sum(measured) / len(measured), "one run at a time at the runs' mean pace"
+    return f", about {rundir.duration(left / rate)} at {how} ({60 * rate:.0f} episodes/min)"
 
 
 def _run_local(run: RunSpec, shared: bool = False) -> dict[str, Any]:

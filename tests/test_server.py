@@ -618,6 +618,23 @@ def test_the_checkpoint_dot_sits_on_the_curve_or_at_its_last_tested_level():
     np.testing.assert_array_equal(mark_dot(xs, np.full(3, np.nan), 5.0), [np.nan, np.nan, 0.0])
 
 
+def test_a_running_jobs_time_left_comes_from_its_own_pace(tmp_path):
+    from app.jobs import JobInfo
+    from app.jobs_panel import time_left
+
+    evals = [{"episodes": e, "test_success": 0.0, "wall_s": 2.0 * e} for e in (100, 200)]  # 0.5 episodes/s
+
+    def job(status="running", progress=None, config=None, metrics=evals):
+        progress = {"episodes": 200, "total_episodes": 1000} if progress is None else progress
+        return JobInfo("j", tmp_path, status, config or {}, progress, metrics)
+
+    assert time_left(job()) == "~27 min"  # 800 episodes at 0.5 a second
+    assert time_left(job(progress={"episodes": 200}, config={"episodes": 260})) == "~2 min"
+    assert time_left(job(status="cancelled")) == "-"
+    assert time_left(job(metrics=evals[:1])) == "-"  # one evaluation: nothing to measure a pace by
+    assert time_left(job(progress={"episodes": "x", "total_episodes": 1000})) == "-"  # odd files: no estimate
+
+
 def test_watch_a_job_learn_loads_each_new_checkpoint(lab):
     name = lab.jobs.launch(JobSpec(env="reach", goal="grip", episodes=5000, extra_args=TINY))
     s = session(lab)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import app.sweep
-from agent import runstate
+from agent import rundir, runstate
 from agent.labels import paper_label, parse_label
 from app.cli import main
 from app.plot import load_curves, plot
@@ -323,7 +323,8 @@ def test_status_says_where_each_run_stands_and_starts_nothing(tmp_path):
         # seed 2's process is gone (a pid no process has): a killed run still says "running"
         progress = {"status": status, "episodes": episodes, "pid": 2**22 + 1, "pid_start": 1}
         (d / "progress.json").write_text(json.dumps(progress))
-        (d / "metrics.jsonl").write_text(json.dumps({"episodes": episodes, "test_success": 0.25}) + "\n")
+        evals = [{"episodes": e, "test_success": 0.25, "wall_s": 10.0 * e} for e in (episodes - 1, episodes)]
+        (d / "metrics.jsonl").write_text("".join(json.dumps(m) + "\n" for m in evals))  # 0.1 episodes/s
     lines = status_lines(groups)
     got = {line.split()[0]: line.split()[1:3] for line in lines[1:-1]}
     assert got == {
@@ -333,7 +334,42 @@ def test_status_says_where_each_run_stands_and_starts_nothing(tmp_path):
         "reach-grip-futureactual-s3": ["failed", "2"],
         "reach-grip-futureactual-s4": ["not", "started"],
     }
-    assert lines[1].endswith("0.25") and lines[-2].endswith("-")
-    assert lines[-1] == "1 of 5 runs done; 10 episodes to go"
+    assert lines[1].split()[-2:] == ["0.25", "-"]  # done: no time left
+    assert lines[2].endswith("0.25  20 s")  # stopped at 2 of 4, at 0.1 episodes/s
+    assert lines[-2].split()[-2:] == ["-", "-"]  # not started: no test, no pace
+    # none running: the rest priced one run at a time at the measured mean pace, 10 episodes at 0.1/s
+    assert lines[-1] == (
+        "1 of 5 runs done; 10 episodes to go, "
+        "about 2 min at one run at a time at the runs' mean pace (6 episodes/min)"
+    )
     assert not (out / "reach-grip-futureactual-s4").exists()
     assert main(["sweep", str(write_spec(tmp_path, out, seeds=(0, 1, 2, 3, 4), episodes=4)), "--status"]) == 0
+
+
+def test_the_time_left_is_priced_at_the_running_runs_summed_pace():
+    from app.sweep import sweep_eta
+
+    rows = [
+        {"state": "running", "pace": 1.0},
+        {"state": "running", "pace": 0.5},
+        {"state": "stopped", "pace": 0.01},  # not running now: not part of the present throughput
+        {"state": "not started", "pace": None},
+    ]
+    assert sweep_eta(rows, 16200) == ", about 3.0 h at the pace of the 2 running runs (90 episodes/min)"
+    assert sweep_eta(rows, 0) == ""
+    assert sweep_eta([{"state": "not started", "pace": None}], 10) == ""
+
+
+def test_pace_is_measured_on_the_runs_own_wall_time_over_its_last_evaluations():
+    evals = [
+        {"episodes": e, "test_success": 0.0, "wall_s": w} for e, w in [(0, 0.0), (100, 1000.0), (200, 1100.0)]
+    ]
+    assert rundir.pace(evals) == 200 / 1100.0
+    assert rundir.pace(evals, points=2) == 1.0  # the last two only: a run that sped up
+    assert rundir.pace(evals[:1]) is None
+    assert rundir.pace([{"episodes": 5, "test_success": 0.0}, {"episodes": 6, "test_success": 0.0}]) is None
+    assert rundir.pace([dict(evals[1]), dict(evals[1])]) is None  # no time passed: no estimate
+    now = {"status": "running", "episodes": 150, "wall_s": 1100.0}  # progress.json, after every batch
+    assert rundir.pace(evals[:2], now, points=1) == 0.5  # one evaluation and now
+    assert rundir.pace([], now) is None  # from episode 0 the warm-up would count: no estimate
+    assert [rundir.duration(s) for s in (40, 720, 12600)] == ["40 s", "12 min", "3.5 h"]
