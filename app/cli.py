@@ -255,14 +255,15 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from app.sweep import load_spec, run_sweep, status_lines
+    from app.sweep import load_specs, run_sweep, status_lines
 
-    groups = load_spec(args.spec)
+    groups = load_specs(args.spec)
     if args.status:
         print("\n".join(status_lines(groups)))
         return 0
     n = sum(len(g) for g in groups)
-    print(f"sweep {args.spec}: {n} runs in {len(groups)} group(s), backend {args.backend}", file=sys.stderr)
+    names = " ".join(str(s) for s in args.spec)
+    print(f"sweep {names}: {n} runs in {len(groups)} group(s), backend {args.backend}", file=sys.stderr)
     results = run_sweep(groups, args.backend, args.workers, args.address)
     return 0 if all(r["status"].startswith("done") for r in results) else 1
 
@@ -340,7 +341,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--title", default=None)
     p = sub.add_parser("sweep", help="run a grid of training runs (local process pool or Ray)")
-    p.add_argument("spec", type=Path, help="JSON sweep spec (see experiments/)")
+    p.add_argument(
+        "spec",
+        type=Path,
+        nargs="+",
+        help="JSON sweep spec(s) (see experiments/); several run as one queue, in order, on one pool",
+    )
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--workers", type=int, default=None, help="runs at once (default: CPU count)")
     p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")

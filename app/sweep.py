@@ -237,18 +237,31 @@ def _read_spec(path: Path) -> dict[str, Any]:
     return spec
 
 
-def load_spec(path: Path) -> list[list[RunSpec]]:
+def load_specs(paths: list[Path]) -> list[list[RunSpec]]:
+    """Several specs as one queue, in order: the groups of each, one after another.
+
+    A queue of panels on one pool keeps every worker busy across a spec's end (run one
+    spec after another and the last runs of each leave a core idle), and all specs are
+    checked before anything starts, so a typo in the last one costs nothing. A later
+    spec may transfer from an earlier one's runs; no run may appear twice.
+    """
+    seen: set[Path] = set()
+    return [group for path in paths for group in load_spec(path, seen)]
+
+
+def load_spec(path: Path, seen: set[Path] | None = None) -> list[list[RunSpec]]:
     """Groups of runs, each the cartesian product of its axes.
 
     Anything wrong with the spec is a ValueError naming the file, the group and the key,
-    raised before any run starts.
+    raised before any run starts. `seen` holds the run directories of the specs queued
+    before this one (and gains this one's).
     """
     spec = _read_spec(path)
     # Relative paths mean the caller's directory, for this process and for each child,
     # which runs in REPO (and under Ray wherever its worker starts).
     out = Path(spec["out"]).absolute()
     groups: list[list[RunSpec]] = []
-    seen: set[Path] = set()
+    seen = set() if seen is None else seen
     for gi, group in enumerate(spec["groups"]):
         where = f"{path}: group {gi}"
         if not isinstance(group, dict):
@@ -265,7 +278,7 @@ def load_spec(path: Path) -> list[list[RunSpec]]:
             except ValueError as e:
                 raise ValueError(f"{where} ({run.name}): {e}") from None
             if run.run_dir in seen:
-                raise ValueError(f"{where}: run {run.name} appears twice in the spec (same run directory)")
+                raise ValueError(f"{where}: run {run.name} appears twice in the queue (same run directory)")
             seen.add(run.run_dir)
             runs.append(run)
         groups.append(runs)

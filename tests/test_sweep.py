@@ -373,3 +373,23 @@ def test_pace_is_measured_on_the_runs_own_wall_time_over_its_last_evaluations():
     assert rundir.pace(evals[:2], now, points=1) == 0.5  # one evaluation and now
     assert rundir.pace([], now) is None  # from episode 0 the warm-up would count: no estimate
     assert [rundir.duration(s) for s in (40, 720, 12600)] == ["40 s", "12 min", "3.5 h"]
+
+
+def test_several_specs_run_as_one_queue_checked_before_anything_starts(tmp_path, capsys):
+    first, second = (
+        write_spec(tmp_path, tmp_path / "a", seeds=(0,), episodes=2),
+        write_spec(tmp_path, tmp_path / "b", seeds=(1,), episodes=2),
+    )
+    broken = tmp_path / "broken.json"
+    broken.write_text(json.dumps({"out": str(tmp_path / "c"), "groups": [{"env": "pusj"}]}))
+    assert main(["sweep", str(first), str(broken)]) == 2  # the last spec's typo, before any run
+    assert "broken.json" in capsys.readouterr().err and not (tmp_path / "a").exists()
+    with pytest.raises(ValueError, match="appears twice in the queue"):
+        app.sweep.load_specs([first, first])
+    assert main(["sweep", str(first), str(second), "--workers", "1"]) == 0
+    assert [
+        rundir.read_progress(d).finished(2)
+        for d in (tmp_path / "a/reach-grip-futureactual-s0", tmp_path / "b/reach-grip-futureactual-s1")
+    ] == [True, True]
+    assert main(["sweep", str(first), str(second), "--status"]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == "2 of 2 runs done; 0 episodes to go"
