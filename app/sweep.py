@@ -338,21 +338,25 @@ def sweep_eta(rows: list[dict[str, Any]], left: int) -> str:
     """ ", about 9.7 h at ..." for the episodes left, or "" when no run has a measured pace.
 
     Running runs together are the sweep's present throughput (its workers share the
-    machine), so their summed pace prices the rest; with none running, one run at a
-    time at the mean measured pace is what rerunning the sweep with one worker costs.
+    machine), so their summed pace prices the rest; but the sweep lasts at least as long as
+    its slowest running run, whose worker cannot share its episodes (the tail of a queue).
+    With none running, one run at a time at the mean measured pace is what rerunning the
+    sweep with one worker costs.
     """
-    running = [r["pace"] for r in rows if r["state"] == "running" and r["pace"]]
+    running = [r for r in rows if r["state"] == "running" and r["pace"]]
     if left <= 0:
         return ""
     if running:
-        rate = sum(running)
+        rate = sum(r["pace"] for r in running)
+        seconds = max(left / rate, *((r["of"] - r["episodes"]) / r["pace"] for r in running))
         how = f"the pace of the {len(running)} running run{'s' if len(running) > 1 else ''}"
     else:
         measured = [r["pace"] for r in rows if r["pace"]]
         if not measured:
             return ""
         rate, how = sum(measured) / len(measured), "one run at a time at the runs' mean pace"
-    return f", about {rundir.duration(left / rate)} at {how} ({60 * rate:.0f} episodes/min)"
+        seconds = left / rate
+    return f", about {rundir.duration(seconds)} at {how} ({60 * rate:.0f} episodes/min)"
 
 
 def _run_local(run: RunSpec, shared: bool = False) -> dict[str, Any]:

@@ -350,12 +350,14 @@ def test_the_time_left_is_priced_at_the_running_runs_summed_pace():
     from app.sweep import sweep_eta
 
     rows = [
-        {"state": "running", "pace": 1.0},
-        {"state": "running", "pace": 0.5},
-        {"state": "stopped", "pace": 0.01},  # not running now: not part of the present throughput
-        {"state": "not started", "pace": None},
+        {"state": "running", "pace": 1.0, "episodes": 0, "of": 5400},
+        {"state": "running", "pace": 0.5, "episodes": 0, "of": 5400},
+        {"state": "stopped", "pace": 0.01, "episodes": 0, "of": 5400},  # not part of the present throughput
+        {"state": "not started", "pace": None, "episodes": 0, "of": 0},
     ]
     assert sweep_eta(rows, 16200) == ", about 3.0 h at the pace of the 2 running runs (90 episodes/min)"
+    # The last runs of a queue: the slow one's 5,400 episodes at 0.5 a second set the end, not the sum.
+    assert sweep_eta(rows[:2], 10800) == ", about 3.0 h at the pace of the 2 running runs (90 episodes/min)"
     assert sweep_eta(rows, 0) == ""
     assert sweep_eta([{"state": "not started", "pace": None}], 10) == ""
 
