@@ -69,6 +69,10 @@ def evaluate_policy(
     Episode k starts from `reset(seed=seed + k)`: start state and goal as the env draws
     them, so two policies evaluated with one seed face the same episodes.
     """
+    if episodes < 1:
+        raise ValueError(f"an evaluation needs at least 1 episode, got {episodes}")
+    if seed < 0 or seed + episodes > 2**32:  # gymnasium refuses such seeds, deep inside a reset
+        raise ValueError(f"seeds {seed}..{seed + episodes - 1} leave [0, 2**32): pick a seed in that range")
     coarse = goal_space(policy.env, coarse_space_name(policy.env))
     envs = [make_env(policy.env) for _ in range(min(n_envs, episodes))]
     try:

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.config import EXECUTION_FIELDS, PRESETS, RELABEL_STRATEGIES, TrainConfig, preset
+from agent.goals import ENVS
 
 #: What a new run is when its flag is left out.
 NEW_RUN: dict[str, Any] = {
@@ -46,12 +47,31 @@ def _bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
+def _whole(text: str, low: int, high: int | None = None) -> int:
+    """An integer flag in [low, high], with an error in the user's words (argparse's own
+    names the Python function that parsed it)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < low or (high is not None and value > high):
+        span = f"at least {low}" if high is None else f"in [{low}, {high}]"
+        raise argparse.ArgumentTypeError(f"must be {span}, got {value}")
+    return value
+
+
 def _positive_int(text: str) -> int:
     """A success rate over no episodes is NaN, which is not even JSON: refuse it up front."""
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
+    return _whole(text, 1)
+
+
+def _seed(text: str) -> int:
+    """gymnasium and numpy take seeds in [0, 2**32): refuse others here, not in a traceback."""
+    return _whole(text, 0, 2**32 - 1)
+
+
+def _port(text: str) -> int:
+    return _whole(text, 0, 65535)
 
 
 def field_type(f: dataclasses.Field) -> Callable[[str], Any]:
@@ -63,7 +83,7 @@ def field_type(f: dataclasses.Field) -> Callable[[str], Any]:
 def _add_train(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train an agent (DDPG + HER) in a run directory")
     # Defaults for a new run live in NEW_RUN: `--resume` must tell a flag given from one left out.
-    p.add_argument("--env", default=None, help=f"env (default {NEW_RUN['env']})")
+    p.add_argument("--env", default=None, help=f"{', '.join(ENVS)} (default {NEW_RUN['env']})")
     p.add_argument(
         "--goal",
         default=None,
@@ -72,9 +92,14 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--relabel", default=None, choices=RELABEL_STRATEGIES, help=f"default {NEW_RUN['relabel']}"
     )
-    p.add_argument("--seed", type=int, default=None, help=f"default {NEW_RUN['seed']}")
+    p.add_argument("--seed", type=_seed, default=None, help=f"default {NEW_RUN['seed']}")
     p.add_argument("--preset", default=None, choices=PRESETS, help=f"default {NEW_RUN['preset']}")
-    p.add_argument("--episodes", type=int, default=None, help="total training episodes")
+    p.add_argument(
+        "--episodes",
+        type=_positive_int,
+        default=None,
+        help="total training episodes (whole batches of n_envs)",
+    )
     p.add_argument(
         "--out", type=Path, default=None, help="run directory (default runs/ENV-GOAL-RELABEL-sSEED)"
     )
@@ -136,6 +161,17 @@ def _train(args: argparse.Namespace) -> int:
                 f"{run_dir} has trained {trainer.episodes} episodes already; "
                 f"--episodes {args.episodes} would end it before where it is"
             )
+    if trainer.episodes >= cfg.episodes:
+        print(
+            f"{run_dir} is done: {trainer.episodes} of {cfg.episodes} episodes (raise --episodes to go on)",
+            file=sys.stderr,
+        )
+    elif cfg.episodes % cfg.n_envs:
+        whole = -(-cfg.episodes // cfg.n_envs) * cfg.n_envs
+        print(
+            f"trains {whole} episodes: whole batches of its {cfg.n_envs} envs ({cfg.episodes} asked)",
+            file=sys.stderr,
+        )
     bar = None
     if not args.no_progress:
         from tqdm import tqdm
@@ -186,13 +222,13 @@ def _check_resume_flags(args: argparse.Namespace, saved: TrainConfig, overrides:
         given = getattr(args, name)
         if given is not None and given != getattr(saved, name):
             raise ValueError(
-                f"--resume {args.resume} continues a {name} {getattr(saved, name)!r} run; "
+                f"--resume {args.resume} continues a run of {name} {getattr(saved, name)!r}; "
                 f"--{name} {given!r} would need a new run (--init {args.resume} starts one from it)"
             )
     changed = [k for k, v in overrides.items() if k not in RESUME_OVERRIDABLE and v != getattr(saved, k)]
     if changed:
         flags = ", ".join("--" + k.replace("_", "-") for k in changed)
-        may = ", ".join("--" + k for k in ("episodes", *RESUME_OVERRIDABLE))
+        may = ", ".join("--" + k.replace("_", "-") for k in ("episodes", *RESUME_OVERRIDABLE))
         raise ValueError(
             f"--resume {args.resume} continues the run as its config.json says; {flags} would change "
             f"what it learns (only {may} may change): start a new run with --init instead"
@@ -215,11 +251,11 @@ def _eval(args: argparse.Namespace) -> int:
     policy = load_policy(args.path)
     with _episode_bar(args.episodes) as progress:
         result = evaluate_policy(policy, args.episodes, args.seed, progress=progress)
+    print(json.dumps(result), flush=True)  # first: a long evaluation is not lost to a bad --out
     if args.out is not None:  # the lab's agent card reads it: never a half-written file
         from agent.checkpoint import atomic_write_json
 
         atomic_write_json(args.out, result)
-    print(json.dumps(result))
     return 0
 
 
@@ -297,6 +333,8 @@ def _lab(args: argparse.Namespace) -> int:
         no_token=args.no_token,
         read_only=args.read_only,
     )
+    if args.port and lab.server.get_port() != args.port:
+        print(f"port {args.port} is in use: the lab took {lab.server.get_port()}", file=sys.stderr)
     agents = lab.agents.list()
     default = DEFAULT_AGENT
     if args.read_only:
@@ -321,7 +359,7 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("eval", help="coarse-space success of a checkpoint on the unmodified env")
     p.add_argument("path", type=Path, help="run directory or checkpoint directory")
     p.add_argument("--episodes", type=_positive_int, default=100)
-    p.add_argument("--seed", type=int, default=123)
+    p.add_argument("--seed", type=_seed, default=123)
     p.add_argument("--out", type=Path, default=None, help="also write the result here (e.g. DIR/eval.json)")
     p = sub.add_parser(
         "ship", help="make a run's checkpoint a shipped agent (checkpoints/NAME) with its own eval.json"
@@ -334,7 +372,7 @@ def main(argv: list[str] | None = None) -> int:
         "--into", type=Path, default=Path("checkpoints"), help="agents directory (default checkpoints)"
     )
     p.add_argument("--episodes", type=_positive_int, default=200, help="evaluation episodes (default 200)")
-    p.add_argument("--seed", type=int, default=123)
+    p.add_argument("--seed", type=_seed, default=123)
     p.add_argument("--replace", action="store_true", help="replace the agent already shipped under that name")
     p = sub.add_parser("plot", help="learning curves (coarse test success vs episodes) of run directories")
     p.add_argument("runs", type=Path, nargs="+")
@@ -348,14 +386,14 @@ def main(argv: list[str] | None = None) -> int:
         help="JSON sweep spec(s) (see experiments/); several run as one queue, in order, on one pool",
     )
     p.add_argument("--backend", choices=["local", "ray"], default="local")
-    p.add_argument("--workers", type=int, default=None, help="runs at once (default: CPU count)")
+    p.add_argument("--workers", type=_positive_int, default=None, help="runs at once (default: CPU count)")
     p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
     p.add_argument("--status", action="store_true", help="print where each run stands; start nothing")
     p = sub.add_parser("lab", help="start the browser lab (viser server)")
     p.add_argument(
         "--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)"
     )
-    p.add_argument("--port", type=int, default=8080)
+    p.add_argument("--port", type=_port, default=8080, help="default 8080; the next free one if it is taken")
     p.add_argument("--runs", type=Path, default=Path("runs"), help="run directory for jobs and agents")
     p.add_argument(
         "--token", default=None, help="access token (default: $PROTOGE_LAB_TOKEN, else a random one)"
@@ -368,7 +406,9 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="tabs may inspect and play but not launch or cancel jobs (a classroom's shared URL)",
     )
-    args = parser.parse_args(argv)
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:  # name the subcommand whose --help lists the right flags
+        sub.choices[args.cmd].error(f"unrecognized arguments: {' '.join(unknown)}")
     from agent.checkpoint import CheckpointError
     from agent.runstate import RunBusy
     from agent.train import TrainingError

@@ -14,6 +14,7 @@ whose pid was reused can never make the lab signal a stranger.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import stat
@@ -259,6 +260,8 @@ class JobManager:
                 proc.wait(timeout=CANCEL_GRACE_S)
             except subprocess.TimeoutExpired:
                 proc.kill()
+                proc.wait()
+            _record_early_cancel(path, proc.pid)
         self._index_at = -1.0
 
     def shutdown(self) -> None:
@@ -340,6 +343,21 @@ def _files_key(path: Path) -> tuple:
         except OSError:
             key.append(None)
     return tuple(key)
+
+
+def _record_early_cancel(path: Path, pid: int) -> None:
+    """A job cancelled before its trainer set its SIGTERM handler (still importing) dies
+    without a word; its files must still say "cancelled" to the next server, which cannot
+    know this one cancelled it and would call a job with no record "failed"."""
+    if rundir.read_progress(path).record:
+        return  # the trainer recorded how it ended
+    with contextlib.suppress(OSError, rundir.UnreadableFile):
+        spec = rundir.read_json_object(path / rundir.JOB).get("spec")
+        total = spec.get("episodes") if isinstance(spec, dict) else None
+        atomic_write_json(
+            path / rundir.PROGRESS,
+            rundir.progress_record(rundir.CANCELLED, pid, episodes=0, total_episodes=total),
+        )
 
 
 def _read_job(name: str, path: Path) -> JobInfo:

@@ -6,6 +6,8 @@ from the runs directory (`app.jobs`); each env's scene is built once (`app.scene
 
 from __future__ import annotations
 
+import errno
+import socket
 import threading
 from pathlib import Path
 
@@ -18,6 +20,29 @@ from app.scene_cache import SceneCache
 from app.session import Session
 
 HELP = REPO / "static" / "help.md"  # the GUI's Help folder
+
+
+def check_bind(host: str, port: int) -> None:
+    """Refuse an address the lab cannot listen on, before viser tries it.
+
+    viser takes any failure to bind for "port taken" and tries the next port, a thousand
+    times, then waits for a server that never started: a host this machine does not have
+    (or cannot resolve) or a port out of range would hang `protoge lab` with no word. A
+    port that is merely in use passes: viser moves to the next free one (the CLI says so).
+    """
+    if not 0 <= port <= 65535:
+        raise ValueError(f"port {port} is out of range (0-65535; 0 lets the system choose)")
+    try:
+        family, kind, proto, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
+    except (socket.gaierror, UnicodeError) as e:
+        raise ValueError(f"cannot bind {host!r}: {getattr(e, 'strerror', None) or e}") from None
+    with socket.socket(family, kind, proto) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server will
+        try:
+            probe.bind(address)
+        except OSError as e:
+            if e.errno != errno.EADDRINUSE:
+                raise ValueError(f"cannot bind {host}:{port}: {e.strerror or e}") from None
 
 
 class Lab:
@@ -45,6 +70,7 @@ class Lab:
                 "the access token must be at least 16 characters of A-Z, a-z, 0-9, '-' and '_' "
                 "(it travels in a URL and a cookie)"
             )
+        check_bind(host, port)
         self.access = AccessPolicy(None if no_token else (token or new_token()), loopback)
         self.read_only = read_only
         self.help_text = HELP.read_text(encoding="utf-8")

@@ -322,6 +322,16 @@ def test_cancel_of_a_running_job_is_recorded_by_the_trainer(lab):
     assert {j.name: j.status for j in lab.jobs.list(fresh=True)}[name] == "cancelled"
 
 
+def test_a_job_cancelled_before_its_trainer_started_stays_cancelled_for_the_next_server(lab):
+    from app.jobs import JobManager
+
+    name = lab.jobs.launch(JobSpec(env="reach", goal="grip", episodes=5000, extra_args=TINY_ARGS))
+    lab.jobs.cancel(name)  # at once: the child is still importing, with no handler to record it
+    assert {j.name: j.status for j in lab.jobs.list(fresh=True)}[name] == "cancelled"
+    later = JobManager(lab.runs_dir, lab.agents)  # a restarted lab knows only the files
+    assert {j.name: j.status for j in later.list(fresh=True)}[name] == "cancelled"
+
+
 def test_a_second_cancel_while_the_first_saves_is_refused(lab, monkeypatch):
     """A second SIGTERM makes a trainer stop at once, from its last save: while the first
     cancel's save is under way, the lab sends none."""

@@ -279,9 +279,20 @@ def test_bad_input_gives_one_error_line_and_exit_2(case, tmp_path, capsys):
     [
         (["bogus"], "invalid choice"),
         (["train", "--out"], "expected one argument"),
-        (["train", "--episodes", "many"], "invalid int"),
+        (["train", "--episodes", "many"], "--episodes: expected a whole number, got 'many'"),
+        (["eval", "x", "--episodes", "1.5"], "--episodes: expected a whole number, got '1.5'"),
         (["train", "--overlap", "maybe"], "true or false"),
         (["eval"], "required"),
+        # gymnasium would raise deep in a reset; numpy's seeds stop at 2**32
+        (["eval", "x", "--seed", "-1"], "--seed: must be in [0, 4294967295], got -1"),
+        (["ship", "x", "--seed", "4294967296"], "--seed: must be in [0, 4294967295]"),
+        (["train", "--seed", "-1"], "--seed: must be in [0, 4294967295], got -1"),
+        (["sweep", "x.json", "--workers", "0"], "--workers: must be at least 1, got 0"),
+        (["lab", "--port", "99999"], "--port: must be in [0, 65535], got 99999"),
+        (
+            ["lab", "--prot", "8000"],
+            "protoge lab: unrecognized arguments: --prot 8000 (see protoge lab --help)",
+        ),
     ],
 )
 def test_a_bad_command_line_is_one_line_too(argv, word, capsys):
@@ -332,3 +343,47 @@ def test_the_real_entry_point_prints_only_the_error(case, tmp_path):
     assert proc.returncode == 2, proc.stderr
     names_the_file_and_problem(proc.stderr, tmp_path, where, problem)
     assert proc.stdout == ""
+
+
+@pytest.mark.parametrize(
+    "host, port, word",
+    [
+        ("nonexistent.invalid", 8080, "cannot bind 'nonexistent.invalid'"),
+        ("10.255.255.1", 8080, "cannot bind 10.255.255.1:8080"),  # not an address of this machine
+        ("127.0.0.1", 70000, "port 70000 is out of range"),
+    ],
+)
+def test_an_address_the_lab_cannot_listen_on_is_refused_before_viser_hangs_on_it(host, port, word):
+    from app.server import check_bind
+
+    with pytest.raises(ValueError, match=word.replace(".", r"\.").replace("(", r"\(")):
+        check_bind(host, port)
+
+
+def test_a_taken_port_passes_the_check_for_viser_to_move_past(tmp_path):
+    import socket
+
+    from app.server import check_bind
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        check_bind("127.0.0.1", taken.getsockname()[1])  # no error: viser takes the next free port
+
+
+def test_an_eval_out_that_cannot_be_written_names_that_path_and_keeps_the_result(tmp_path, capsys):
+    taken = tmp_path / "a-directory"
+    taken.mkdir()
+    argv = [
+        "eval",
+        str(REPO / "checkpoints" / "reach-grip-futureactual"),
+        "--episodes",
+        "2",
+        "--out",
+        str(taken),
+    ]
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert json.loads(out)["episodes"] == 2  # printed before the write failed: nothing lost
+    one_error_line(err, f"({taken})")
+    assert list(tmp_path.iterdir()) == [taken]  # and no temp file left beside it
