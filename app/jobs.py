@@ -40,6 +40,9 @@ DEFAULT_AGENT = "push-objgrip-futureactual"
 #: Goal spaces an env's first agent is picked from, the paper's choice first.
 PREFERRED_SPACES = ("objgrip", "obj-0.03", "grip", "all", "obj")
 INDEX_TTL_S = 0.5  # tabs asking within this share one scan
+#: Envs a transfer job may continue a Push agent on: the paper's transfer (Figure 4). Other
+#: continuations are `protoge train --init`, for users who know what they are asking.
+TRANSFER_ENVS = ("pushandreach",)
 LOG_TAIL_BYTES = 1500
 
 
@@ -62,6 +65,11 @@ class JobSpec:
             raise ValueError(f"episodes must be an integer in [1, {MAX_EPISODES}]")
         if not isinstance(self.seed, int) or not 0 <= self.seed < 2**31:
             raise ValueError("seed must be an integer in [0, 2^31)")
+        if self.init is not None and self.env not in TRANSFER_ENVS:
+            raise ValueError(
+                f"a transfer job continues a Push agent on {', '.join(TRANSFER_ENVS)} (the paper's "
+                f"transfer), not on {self.env!r}: train {self.env!r} from scratch instead"
+            )
         train_config(self)
 
 

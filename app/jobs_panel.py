@@ -20,7 +20,7 @@ from agent import rundir
 from agent.checkpoint import CheckpointError
 from agent.config import PRESETS, RELABEL_STRATEGIES
 from agent.goals import ENVS, space_names
-from app.jobs import MAX_EPISODES, Agents, JobInfo, JobManager, JobSpec
+from app.jobs import MAX_EPISODES, TRANSFER_ENVS, Agents, JobInfo, JobManager, JobSpec
 from app.markdown import code_block, escape
 from app.train_process import train_config
 from app.widgets import choice, on_user_update, whole_number
@@ -102,8 +102,10 @@ class JobsPanel:
             self.goal = gui.add_dropdown("Goal space", options=goal_options("push"), initial_value="objgrip")
             self.relabel = gui.add_dropdown("Relabel", options=list(reversed(RELABEL_STRATEGIES)))
             self.preset = gui.add_dropdown("Preset", options=sorted(PRESETS, key=lambda p: p != "cpu"))
-            self.episodes = gui.add_number("Episodes", initial_value=1000, min=1, max=MAX_EPISODES, step=1)
-            self.seed = gui.add_number("Seed", initial_value=0, min=0, max=2**31 - 1, step=1)
+            # No min/max on number fields: the browser would clamp a 0 to 1 without a word, and
+            # a launch must rather refuse what was typed (`spec` checks every value).
+            self.episodes = gui.add_number("Episodes", initial_value=1000, step=1)
+            self.seed = gui.add_number("Seed", initial_value=0, step=1)
             self.source = gui.add_dropdown("Transfer from", options=["(none)"], visible=False)
             self.launch = gui.add_button("Launch job", disabled=not can_run_jobs)
             self.note = gui.add_markdown("")  # what the last button here did, where it was pressed
@@ -148,9 +150,9 @@ class JobsPanel:
     def _kind_changed(self) -> None:
         transfer = self.kind.value == "transfer"
         self.source.visible = transfer
-        if transfer:
-            self.env.value = "pushandreach"
-            self._env_changed()
+        self.env.options = list(TRANSFER_ENVS if transfer else ENVS)
+        self.env.value = TRANSFER_ENVS[0] if transfer else "push"
+        self._env_changed()
 
     def _refresh_sources(self) -> None:
         """Transfer sources: Push agents of the job's goal space, the only ones whose weights fit."""

@@ -158,7 +158,8 @@ class Session:
             )
             self.set_goal_btn = gui.add_button("Set goal")
             self.random_btn = gui.add_button("Random goal")
-            self.seed_num = gui.add_number("Start seed", initial_value=0, min=0, max=MAX_SEED, step=1)
+            # No min/max: the browser would clamp out-of-range input silently; the command refuses it.
+            self.seed_num = gui.add_number("Start seed", initial_value=0, step=1)
             self.reset_btn = gui.add_button("Reset start (new seed)")
         with gui.add_folder("Rollout"):
             self.play_btn = gui.add_button("Play")
@@ -205,7 +206,7 @@ class Session:
             "in a copy of the scene beside the first (A: the Inspect tab's agent, B: this one)."
         )
         self.agent_b_dd = gui.add_dropdown("Agent B", options=["(none)"])
-        self.eval_n = gui.add_number("Episodes", initial_value=50, min=1, max=1000, step=1)
+        self.eval_n = gui.add_number("Episodes", initial_value=50, step=1)  # 1-1000, checked on Evaluate
         self.eval_btn = gui.add_button("Evaluate A and B")
         self.eval_bar = gui.add_progress_bar(0.0, visible=False)
         self.eval_md = gui.add_markdown(

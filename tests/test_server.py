@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from agent.checkpoint import CheckpointError
+from agent.goals import ENVS
 from app import commands as cmd
 from app.agent_card import agent_card
 from app.belief_layers import MISSED, REACHED
@@ -166,6 +167,10 @@ def test_job_parameters_are_validated(lab):
         lab.jobs.launch(JobSpec(env="push", goal="fancy"))
     with pytest.raises(ValueError, match=r"^invalid name '\.\./\.\./etc'$"):
         lab.jobs.launch(JobSpec(env="pushandreach", init="../../etc"))
+    with pytest.raises(
+        ValueError, match="a transfer job continues a Push agent on pushandreach .* not on 'slide'"
+    ):
+        lab.jobs.launch(JobSpec(env="slide", goal="obj", init="push-objgrip-futureactual"))
     assert not lab.runs_dir.exists() or not any(lab.runs_dir.iterdir())  # nothing was started
 
 
@@ -241,15 +246,25 @@ def test_jobs_panel_launches_from_the_gui_and_lists_the_new_agent(lab):
         assert f"Started job **reach-job**: {n} episodes (whole batches of its envs; 3 asked)" in (
             s.message.content
         )
+        panel.episodes.value = 0  # the field no longer clamps in the browser: the launch refuses
+        panel._launch()
+        assert "**Refused:** episodes must be in \\[1, " in s.message.content and "got 0" in s.message.content
+        panel.episodes.value = 3
         panel.kind.value = "transfer"
         panel._kind_changed()
         assert panel.env.value == "pushandreach" and panel.source.visible
+        assert list(panel.env.options) == ["pushandreach"]  # the paper's transfer, nothing else offered
         assert panel.spec().init == "push-objgrip-futureactual"
         panel.goal.value = "all"  # no Push ALL agent here: nothing to offer, and a clear refusal
         panel._refresh_sources()
         assert list(panel.source.options) == ["(none)"]
         panel._launch()
         assert "Refused" in s.message.content and "choose a trained Push agent" in s.message.content
+        panel.kind.value = "train"
+        panel._kind_changed()
+        assert (
+            list(panel.env.options) == list(ENVS) and panel.env.value == "push" and not panel.source.visible
+        )
     finally:
         s.close()
 
