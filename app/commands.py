@@ -42,6 +42,14 @@ class ClickGoal(Command):
 
 
 @dataclass(frozen=True)
+class SetGoalPart(Command):
+    """Which part of a goal with several (PushAndReach: box and gripper targets) clicks and
+    Set goal place."""
+
+    part: str
+
+
+@dataclass(frozen=True)
 class SetHeight(Command):
     """PickAndPlace: the height above the table that clicks set goals at."""
 

@@ -433,6 +433,46 @@ def test_goal_region_is_drawn_where_clicks_are_accepted(lab):
     assert box_segments(np.zeros(3), np.ones(3)).shape == (12, 2, 3)
 
 
+def test_pushandreach_clicks_place_the_box_or_the_gripper_target_as_chosen(lab):
+    from types import SimpleNamespace
+
+    down = (0.0, 0.0, -1.0)
+    s = session(lab)
+    try:
+        s.enqueue(cmd.LoadEnv("pushandreach"))
+        s.wait_idle()
+        assert s.part_dd.visible and list(s.part_dd.options) == ["object target", "gripper target"]
+        assert not s.height.visible  # the box target sits on the table
+        box, grip = s.sim.goal[:3].copy(), s.sim.goal[3:].copy()
+        grip_floor = s.sim.low[5]
+        for cb in s.part_dd._impl.update_cb:  # the user picks the gripper target
+            s.part_dd._impl.value = "gripper target"
+            cb(SimpleNamespace(client=object(), target=s.part_dd))
+        s.wait_idle()
+        assert s.height.visible and s.click_height == pytest.approx(grip[2] - grip_floor)
+        np.testing.assert_allclose(s.goal_vec.value, grip)  # the typed goal shows the part placed
+        s._on_scene_click(SimpleNamespace(ray_origin=(1.3, 0.8, 2.0), ray_direction=down))
+        s.wait_idle()
+        np.testing.assert_allclose(s.sim.goal, [*box, 1.3, 0.8, grip[2]])  # the box target stays
+        s.enqueue(cmd.SetHeight(0.1))
+        s.enqueue(cmd.SetGoal(np.array([1.32, 0.78, grip_floor + 0.2])))
+        s.wait_idle()
+        np.testing.assert_allclose(s.sim.goal, [*box, 1.32, 0.78, grip_floor + 0.2])
+        s.enqueue(cmd.SetGoal(np.array([1.32, 0.78, 2.0])))  # above the gripper target's range
+        s.wait_idle()
+        assert "Refused" in s.message.content and "outside" in s.message.content
+        s.enqueue(cmd.SetGoalPart("object"))
+        s._on_scene_click(SimpleNamespace(ray_origin=(1.25, 0.7, 2.0), ray_direction=down))
+        s.wait_idle()
+        np.testing.assert_allclose(s.sim.goal, [1.25, 0.7, s.sim.low[2], 1.32, 0.78, grip_floor + 0.2])
+        assert not s.height.visible
+        s.enqueue(cmd.SetGoalPart("fingers"))
+        s.wait_idle()
+        assert "Refused" in s.message.content and "no fingers part" in s.message.content
+    finally:
+        s.close()
+
+
 def test_a_new_goal_shows_the_start_state_and_keeps_its_readout_beside_messages(lab):
     s = session(lab)
     try:
