@@ -109,6 +109,15 @@ def test_a_run_a_little_past_its_budget_resumes_as_done(tmp_path, capsys):
     Trainer(tiny(episodes=3), run).run()  # 2 envs: it stops at 4, past its 3
     assert main(["train", "--resume", str(run), "--no-progress"]) == 0, capsys.readouterr().err
     assert json.loads((run / "progress.json").read_text())["episodes"] == 4
+    assert f"{run} is done: 4 of 3 episodes (raise --episodes to go on)" in capsys.readouterr().err
+
+
+def test_a_new_run_says_when_it_rounds_its_episodes_up_to_whole_batches(tmp_path, capsys):
+    from tests.conftest import TINY_ARGS
+
+    argv = ["train", "--env", "reach", "--goal", "grip", "--episodes", "3", "--out", str(tmp_path / "r")]
+    assert main([*argv, "--no-progress", *TINY_ARGS]) == 0
+    assert "trains 4 episodes: whole batches of its 2 envs (3 asked)" in capsys.readouterr().err
 
 
 def test_a_config_json_with_a_wrong_type_names_the_file(run, capsys):
