@@ -20,7 +20,7 @@ import viser
 import viser.uplot as uplot
 
 from agent.checkpoint import CheckpointError
-from agent.goals import ENVS, Part, coarse_space_name
+from agent.goals import ENVS, coarse_space_name
 from agent.policy import Policy, load_policy
 from agent.runstate import policy_stamp
 from app import commands as cmd
@@ -31,6 +31,7 @@ from app.compare import CompareView, PairEvaluation, evaluation_table, verdicts
 from app.jobs import Agents, JobManager
 from app.jobs_panel import CURVE_SCALES, JobsPanel
 from app.markdown import escape
+from app.placing import HEIGHT_RANGE, Placement, part_label, part_name
 from app.playback import FPS, SPEED_RANGE, Playback
 from app.recording import Recorded, record
 from app.scene_cache import SceneCache
@@ -52,7 +53,6 @@ VALUE_HELP = (
 )
 #: A click whose ray meets the goal plane this far (m) from the goal range's centre went past
 #: the table (towards the horizon): no goal the user meant.
-FAR_CLICK_M = 2.0
 #: The Protoge dims the goal line prints (OBJGRIP's 6 whole; ALL's first 6, then a note).
 GOAL_DIMS_SHOWN = 6
 
@@ -82,7 +82,7 @@ class Session:
         self.playback = Playback()
         self.start_seed = 0
         self.click_height = 0.0  # a part placed in the air: clicks land this high above its range's floor
-        self.goal_part = ""  # the part of the coarse goal that clicks place (its lead part by default)
+        self.placement: Placement | None = None  # the part of the coarse goal clicks place
         self.mj_scene: MujocoScene | None = None
         self.compare: CompareView | None = None
         self.policy_b: Policy | None = None
@@ -155,9 +155,14 @@ class Session:
             self.message = gui.add_markdown(GOAL_HINT)
             self.goal_vec = gui.add_vector3("Goal (x, y, z)", initial_value=(1.3, 0.75, 0.42), step=GOAL_STEP)
             # PushAndReach's goal has two targets: this picks the one clicks and Set goal place.
-            self.part_dd = gui.add_dropdown("Place", options=[_part_label("object")], visible=False)
+            self.part_dd = gui.add_dropdown("Place", options=[part_label("object")], visible=False)
             self.height = gui.add_slider(
-                "Height", min=0.0, max=0.45, step=0.01, initial_value=0.0, visible=False
+                "Height",
+                min=HEIGHT_RANGE[0],
+                max=HEIGHT_RANGE[1],
+                step=0.01,
+                initial_value=0.0,
+                visible=False,
             )
             self.set_goal_btn = gui.add_button("Set goal")
             self.random_btn = gui.add_button("Random goal")
@@ -186,9 +191,10 @@ class Session:
             self.seed_num, lambda v: self._user(lambda: cmd.Reset(whole_number(v, "Start seed", 0, MAX_SEED)))
         )
         on_user_update(
-            self.height, lambda v: self._user(lambda: cmd.SetHeight(finite_number(v, "Height", 0.0, 0.45)))
+            self.height,
+            lambda v: self._user(lambda: cmd.SetHeight(finite_number(v, "Height", *HEIGHT_RANGE))),
         )
-        on_user_update(self.part_dd, lambda v: self._user(lambda: cmd.SetGoalPart(_part_name(v))))
+        on_user_update(self.part_dd, lambda v: self._user(lambda: cmd.SetGoalPart(part_name(v))))
         on_user_update(self.scrub, lambda v: self._user(lambda: cmd.Seek(whole_number(v, "Step", 0, 50))))
         on_user_update(
             self.speed, lambda v: self._user(lambda: cmd.SetSpeed(finite_number(v, "Speed", *SPEED_RANGE)))
@@ -340,15 +346,11 @@ class Session:
             np.asarray(self.client.camera.position), np.asarray(self.client.camera.look_at)
         )
         self.sim = Simulator(c.env, scene.body_ids)
-        self.region.show(self.sim.region_low, self.sim.region_high, self.sim.start_region)
-        self.region.show_height(self.click_height)
         self.env_dd.value = c.env  # the server's own assignment: not a user event
         parts = self.sim.coarse.parts
-        self.goal_part = self.sim.coarse.lead.name
-        self.part_dd.options = [_part_label(p.name) for p in parts]
-        self.part_dd.value = _part_label(self.goal_part)
+        self.part_dd.options = [part_label(p.name) for p in parts]
         self.part_dd.visible = len(parts) > 1
-        self.height.visible = self._in_air()
+        self._place(self.sim.coarse.lead.name)
         names = self.agents.names(c.env)
         self.agent_dd.options = names or ["(none)"]
         self.agent_b_dd.options = ["(none)", *names]
@@ -420,71 +422,45 @@ class Session:
         self._refresh_value_map()
 
     def _set_goal(self, goal: np.ndarray) -> None:
-        assert self.sim is not None
+        assert self.sim is not None and self.placement is not None
         g = np.asarray(goal, dtype=np.float64).reshape(-1)
         if g.shape == (3,) and self.sim.coarse.dim > 3:  # a point for the part placed; keep the rest
-            full = self.sim.goal.copy()
-            full[list(self._part().dims)] = g
-            g = full
+            g = self.placement.place(self.sim.goal, g)
         self.sim.set_goal(g)
         self._goal_changed()
 
-    def _part(self) -> Part:
+    def _place(self, part: str) -> None:
+        """Clicks and Set goal now place `part`; the outline and the Height slider follow it."""
         assert self.sim is not None
-        return next(p for p in self.sim.coarse.parts if p.name == self.goal_part)
-
-    def _part_range(self) -> tuple[np.ndarray, np.ndarray]:
-        """Where the part placed may go: its slice of the env's goal range."""
-        assert self.sim is not None
-        dims = list(self._part().dims)
-        return self.sim.low[dims], self.sim.high[dims]
-
-    def _in_air(self) -> bool:
-        """A part whose range has height (PickAndPlace's object, PushAndReach's gripper) is
-        placed on a plane the Height slider lifts; one on the table is placed on the table."""
-        low, high = self._part_range()
-        return bool(high[2] > low[2])
+        coarse = self.sim.coarse
+        self.placement = placed = Placement.of(coarse, self.sim.low, self.sim.high, part)
+        self.part_dd.value = placed.label
+        self.height.visible = placed.in_air
+        lead = part == coarse.lead.name  # the object's start square belongs with its target only
+        self.region.show(placed.low, placed.high, self.sim.start_region if lead else None)
+        if not lead and placed.in_air:  # the slider starts at the target's height: a click keeps it
+            self.click_height = placed.height_of(self.sim.goal)
+            self.height.value = round(self.click_height, 2)
+        self.region.show_height(self.click_height)
+        self.goal_vec.value = tuple(float(v) for v in placed.point(self.sim.goal))
 
     def _set_goal_part(self, c: cmd.SetGoalPart) -> None:
-        """Clicks and Set goal now place `c.part`; the Height slider follows that part's height."""
-        assert self.sim is not None
-        if c.part not in {p.name for p in self.sim.coarse.parts}:
-            raise ValueError(f"{self.sim.env_name} goals have no {c.part} part")
-        self.goal_part = c.part
-        self.height.visible = self._in_air()
-        low, high = self._part_range()
-        self.region.show(low, high, self.sim.start_region if c.part == self.sim.coarse.lead.name else None)
-        if self._in_air():  # the slider starts at the current target's height: a click keeps it
-            point = self.sim.goal[list(self._part().dims)]
-            self.click_height = float(np.clip(point[2] - low[2], 0.0, 0.45))
-            self.height.value = round(self.click_height, 2)
-            self.region.show_height(self.click_height)
-        self.goal_vec.value = tuple(float(v) for v in self.sim.goal[list(self._part().dims)])
-        where = "on the plane the Height slider sets" if self._in_air() else "on the table"
-        self.show_message(f"Clicks and Set goal now place the {_part_label(c.part)}, {where}.")
+        self._place(c.part)
+        where = "on the plane the Height slider sets" if self.placement.in_air else "on the table"
+        self.show_message(f"Clicks and Set goal now place the {self.placement.label}, {where}.")
 
     def _click_goal(self, c: cmd.ClickGoal) -> None:
-        """The goal is where the click's ray meets the drawn goal plane (the table, or
-        PickAndPlace's plane at the chosen height): where the user saw the pointer."""
-        assert self.sim is not None
-        z0 = float(self._part_range()[0][2]) + (self.click_height if self._in_air() else 0.0)
-        if abs(c.direction[2]) < 1e-9 or (z0 - c.origin[2]) / c.direction[2] <= 0:
-            raise GoalError("click the table, not the sky")
-        p = c.origin + (z0 - c.origin[2]) / c.direction[2] * c.direction
-        p[2] = z0
-        centre = (self.sim.region_low + self.sim.region_high) / 2
-        if np.linalg.norm(p[:2] - centre[:2]) > FAR_CLICK_M:  # past the table: the horizon, not a goal
-            raise GoalError("click the table, not the sky")
-        self._set_goal(p)
+        assert self.placement is not None
+        self._set_goal(self.placement.click_point(c.origin, c.direction, self.click_height))
 
     def _set_height(self, c: cmd.SetHeight) -> None:
         """A part placed in the air: the plane the next click lands on, and that target lifted to it."""
         self.click_height = c.height
         self.region.show_height(c.height)
         self._refresh_value_map()
-        if self.sim is not None and self._in_air():
-            lifted = self.sim.goal[list(self._part().dims)].copy()
-            lifted[2] = float(self._part_range()[0][2]) + c.height
+        if self.sim is not None and self.placement is not None and self.placement.in_air:
+            lifted = self.placement.point(self.sim.goal)
+            lifted[2] = self.placement.plane_z(c.height)
             self._set_goal(lifted)
 
     def _random_goal(self) -> None:
@@ -514,7 +490,7 @@ class Session:
     def _show_goal(self) -> None:
         assert self.sim is not None
         goal = self.sim.goal
-        self.goal_vec.value = tuple(float(v) for v in goal[list(self._part().dims)])
+        self.goal_vec.value = tuple(float(v) for v in self.placement.point(goal))
         space = self.policy.space if self.policy else self.sim.coarse
         fine = space.protoge(goal)
         self.markers.show_goal(space, self.sim.coarse, goal, fine)
@@ -737,14 +713,3 @@ def _env_name(value: Any) -> str:
     if value not in ENVS:
         raise ValueError(f"unknown env {value!r}; valid envs: {', '.join(ENVS)}")
     return str(value)
-
-
-def _part_label(part: str) -> str:
-    """ "object" -> "object target": what the Place dropdown says."""
-    return f"{part} target"
-
-
-def _part_name(label: Any) -> str:
-    if not isinstance(label, str) or not label.endswith(" target"):
-        raise ValueError(f"Place must name a goal part's target, got {label!r}")
-    return label[: -len(" target")]
