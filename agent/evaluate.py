@@ -71,8 +71,8 @@ def evaluate_policy(
     """
     if episodes < 1:
         raise ValueError(f"an evaluation needs at least 1 episode, got {episodes}")
-    if seed < 0 or seed + episodes > 2**32:  # gymnasium refuses such seeds, deep inside a reset
-        raise ValueError(f"seeds {seed}..{seed + episodes - 1} leave [0, 2**32): pick a seed in that range")
+    if seed < 0:  # gymnasium refuses it, deep inside a reset
+        raise ValueError(f"the seed must be >= 0, got {seed}")
     coarse = goal_space(policy.env, coarse_space_name(policy.env))
     envs = [make_env(policy.env) for _ in range(min(n_envs, episodes))]
     try:

@@ -66,8 +66,8 @@ def _positive_int(text: str) -> int:
 
 
 def _seed(text: str) -> int:
-    """gymnasium and numpy take seeds in [0, 2**32): refuse others here, not in a traceback."""
-    return _whole(text, 0, 2**32 - 1)
+    """gymnasium refuses a negative seed deep inside a reset: refuse it here, not in a traceback."""
+    return _whole(text, 0)
 
 
 def _port(text: str) -> int:

@@ -51,7 +51,8 @@ class SetGoalPart(Command):
 
 @dataclass(frozen=True)
 class SetHeight(Command):
-    """PickAndPlace: the height above the table that clicks set goals at."""
+    """A part placed in the air (PickAndPlace's and Reach's goal, PushAndReach's gripper
+    target): the height above its range's floor that clicks set goals at."""
 
     height: float
 

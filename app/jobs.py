@@ -265,11 +265,12 @@ class JobManager:
                 os.kill(int(progress["pid"]), signal.SIGTERM)  # that process only, not a group
         if proc is not None:  # outside the lock: launches need not wait for this
             try:  # time to record "cancelled" itself, even on a machine this loaded
-                proc.wait(timeout=CANCEL_GRACE_S)
+                code = proc.wait(timeout=CANCEL_GRACE_S)
             except subprocess.TimeoutExpired:
                 proc.kill()
-                proc.wait()
-            _record_early_cancel(path, proc.pid)
+                code = proc.wait()
+            if code in (-signal.SIGTERM, -signal.SIGKILL):  # killed by our signal, not failed on its own
+                _record_early_cancel(path, proc.pid)
         self._index_at = -1.0
 
     def shutdown(self) -> None:

@@ -18,7 +18,8 @@ import numpy as np
 from agent.goals import GoalSpace, Part
 from app.simulator import GoalError
 
-#: The Height slider's range (metres above the part's range floor).
+#: The widest Height slider (PickAndPlace's object range is 0.45 m high); each part's own
+#: range (`Placement.height_range`) bounds it further.
 HEIGHT_RANGE = (0.0, 0.45)
 #: A click whose ray meets the plane this far from the range's centre hit the horizon.
 FAR_CLICK_M = 2.0
@@ -45,6 +46,18 @@ class Placement:
     def in_air(self) -> bool:
         return bool(self.high[2] > self.low[2])
 
+    @property
+    def height_range(self) -> tuple[float, float]:
+        """Heights above the floor that stay inside the range: a plane above its top would
+        make every click a refusal."""
+        return 0.0, float(self.high[2] - self.low[2])
+
+    def check_height(self, height: float) -> float:
+        top = self.height_range[1]
+        if not 0.0 <= height <= top + 1e-9:
+            raise ValueError(f"Height must be in [0, {top:.2f}] for the {self.label}, got {height:g}")
+        return height
+
     def plane_z(self, height: float) -> float:
         """The height clicks land at: the range's floor, lifted by `height` when in the air."""
         return float(self.low[2]) + (height if self.in_air else 0.0)
@@ -56,7 +69,7 @@ class Placement:
     def height_of(self, goal: np.ndarray) -> float:
         """This part's height above the range's floor, within the slider's range (so a
         click after switching parts keeps the target's height)."""
-        return float(np.clip(self.point(goal)[2] - self.low[2], *HEIGHT_RANGE))
+        return float(np.clip(self.point(goal)[2] - self.low[2], *self.height_range))
 
     def place(self, goal: np.ndarray, point: np.ndarray) -> np.ndarray:
         """`goal` with this part moved to `point`, the other parts as they were."""

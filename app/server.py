@@ -32,17 +32,22 @@ def check_bind(host: str, port: int) -> None:
     """
     if not 0 <= port <= 65535:
         raise ValueError(f"port {port} is out of range (0-65535; 0 lets the system choose)")
-    try:
-        family, kind, proto, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0]
+    try:  # "" means every interface to asyncio, as None does to getaddrinfo
+        infos = socket.getaddrinfo(host or None, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
     except (socket.gaierror, UnicodeError) as e:
         raise ValueError(f"cannot bind {host!r}: {getattr(e, 'strerror', None) or e}") from None
-    with socket.socket(family, kind, proto) as probe:
-        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server will
+    errors = []
+    for family, kind, proto, _, address in infos:  # the server binds every address it can
         try:
-            probe.bind(address)
+            with socket.socket(family, kind, proto) as probe:
+                probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server will
+                probe.bind(address)
+            return
         except OSError as e:
-            if e.errno != errno.EADDRINUSE:
-                raise ValueError(f"cannot bind {host}:{port}: {e.strerror or e}") from None
+            if e.errno == errno.EADDRINUSE:
+                return
+            errors.append(e.strerror or str(e))
+    raise ValueError(f"cannot bind {host}:{port}: {'; '.join(dict.fromkeys(errors))}")
 
 
 class Lab:

@@ -51,8 +51,6 @@ VALUE_HELP = (
     "For the current start state, the agent's value of each goal in the red range: "
     "V(s0, g) = Q(s0, pi(s0, protoge(g)), protoge(g)). Click the map to set a goal."
 )
-#: A click whose ray meets the goal plane this far (m) from the goal range's centre went past
-#: the table (towards the horizon): no goal the user meant.
 #: The Protoge dims the goal line prints (OBJGRIP's 6 whole; ALL's first 6, then a note).
 GOAL_DIMS_SHOWN = 6
 
@@ -253,7 +251,7 @@ class Session:
             self._camera = (np.asarray(camera.position, dtype=np.float64), np.asarray(camera.look_at))
 
     def _on_scene_click(self, event: Any) -> None:
-        """Intersect the click ray with the table top (PickAndPlace: plus the height slider)."""
+        """Check the click ray's numbers; the worker meets it with the placed part's plane (`app.placing`)."""
         try:
             o = np.array([finite_number(v, "click", -1e6, 1e6) for v in event.ray_origin])
             d = np.array([finite_number(v, "click", -1e6, 1e6) for v in event.ray_direction])
@@ -346,6 +344,9 @@ class Session:
             np.asarray(self.client.camera.position), np.asarray(self.client.camera.look_at)
         )
         self.sim = Simulator(c.env, scene.body_ids)
+        # The old env's agent goes first, so the start state is set with no agent and the
+        # value map (when shown) is drawn once, for the new agent, not once per step here.
+        self.policy, self.agent_name = None, None
         self.env_dd.value = c.env  # the server's own assignment: not a user event
         parts = self.sim.coarse.parts
         self.part_dd.options = [part_label(p.name) for p in parts]
@@ -357,9 +358,6 @@ class Session:
         self.agent_b_dd.value = "(none)"
         chosen = c.agent if c.agent in names else (self.agents.default_agent(c.env) or "(none)")
         self.agent_dd.value = chosen
-        # The old env's agent goes first, so the start state is set with no agent and the
-        # value map (when shown) is drawn once, for the new agent, not once per step here.
-        self.policy, self.agent_name = None, None
         self._reset(self.start_seed, force=True)
         self._load_agent(chosen)
 
@@ -416,6 +414,7 @@ class Session:
             return
         self.sim.reset(seed)
         self.start_seed = seed
+        self._sync_height()  # the env drew a new goal
         self._forget_rollout()
         self.result.content = f"Result: no rollout yet (start seed {seed})"
         self._show_goal()
@@ -438,11 +437,19 @@ class Session:
         self.height.visible = placed.in_air
         lead = part == coarse.lead.name  # the object's start square belongs with its target only
         self.region.show(placed.low, placed.high, self.sim.start_region if lead else None)
-        if not lead and placed.in_air:  # the slider starts at the target's height: a click keeps it
-            self.click_height = placed.height_of(self.sim.goal)
-            self.height.value = round(self.click_height, 2)
-        self.region.show_height(self.click_height)
+        self.height.max = max(placed.height_range[1], 0.01)
+        self._sync_height()
         self.goal_vec.value = tuple(float(v) for v in placed.point(self.sim.goal))
+        self._refresh_value_map()
+
+    def _sync_height(self) -> None:
+        """The slider starts at the placed target's height (within its part's range), so a
+        click keeps the height and no height carries over from another env, part or goal."""
+        assert self.sim is not None and self.placement is not None
+        placed = self.placement
+        self.click_height = placed.height_of(self.sim.goal) if placed.in_air else 0.0
+        self.height.value = round(self.click_height, 2)
+        self.region.show_height(self.click_height)
 
     def _set_goal_part(self, c: cmd.SetGoalPart) -> None:
         self._place(c.part)
@@ -455,20 +462,26 @@ class Session:
 
     def _set_height(self, c: cmd.SetHeight) -> None:
         """A part placed in the air: the plane the next click lands on, and that target lifted to it."""
-        self.click_height = c.height
+        if self.sim is None or self.placement is None or not self.placement.in_air:
+            return
+        self.click_height = self.placement.check_height(c.height)
         self.region.show_height(c.height)
-        self._refresh_value_map()
-        if self.sim is not None and self.placement is not None and self.placement.in_air:
-            lifted = self.placement.point(self.sim.goal)
-            lifted[2] = self.placement.plane_z(c.height)
-            self._set_goal(lifted)
+        lifted = self.placement.point(self.sim.goal)
+        lifted[2] = self.placement.plane_z(c.height)
+        self._set_goal(lifted)
+        self._refresh_value_map()  # after the goal: the map is drawn at the new height
 
     def _random_goal(self) -> None:
         assert self.sim is not None
         self.sim.random_goal(self.rng)
+        self._sync_height()
+        if self.sim.coarse.dim == 3:  # at another height the map is another map
+            self._refresh_value_map()
         self._goal_changed()
 
     def _goal_changed(self) -> None:
+        if self.sim is not None and self.sim.coarse.dim > 3:
+            self._refresh_value_map()  # its goals keep the goal's other part (PushAndReach)
         self._forget_rollout()
         self.show_message(GOAL_HINT)  # a refusal before this goal is no longer news
         self.result.content = "Result: goal changed; press Play"
@@ -614,10 +627,15 @@ class Session:
         self.show_message(f"Exported **{stem}.html** (plays in any browser, no server) and {stem}.viser")
 
     def _layer_height(self) -> float:
-        assert self.sim is not None
-        return float(self.sim.region_low[2]) + (
-            self.click_height if self.sim.env_name == "pickandplace" else 0.0
-        )
+        """The maps' plane: where clicks place the lead part (the maps are of its goals)."""
+        assert self.sim is not None and self.placement is not None
+        if self._placing_lead():
+            return self.placement.plane_z(self.click_height)
+        return float(self.sim.region_low[2])
+
+    def _placing_lead(self) -> bool:
+        assert self.sim is not None and self.placement is not None
+        return self.placement.part == self.sim.coarse.lead
 
     def _success_map(self) -> None:
         """Ground truth for the value map: where the agent really gets, from this start."""
@@ -645,6 +663,9 @@ class Session:
             return
         if self.policy is None or self.policy.critic is None:
             self.value_md.content = "No value map: no agent, or its checkpoint holds no critic."
+            return
+        if not self._placing_lead():  # the map is of the object's targets; a click moves another part
+            self.value_md.content = "The value map is of the object target: choose it in *Place* to see it."
             return
         self.value_md.content = self.layers.show_values(
             self.policy, self.sim, self._layer_height(), self.start_seed

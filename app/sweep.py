@@ -323,8 +323,8 @@ def status_lines(groups: list[list[RunSpec]]) -> list[str]:
     out = [f"{'run':<{width}}  {'state':<11}  {'episodes':>15}  last test  time left"]
     for r in rows:
         test = "-" if r["test_success"] is None else f"{r['test_success']:.2f}"
-        unfinished = r["state"] != "done" and r["pace"]
-        eta = rundir.duration((r["of"] - r["episodes"]) / r["pace"]) if unfinished else "-"
+        to_go = max(r["of"] - r["episodes"], 0) if r["state"] != "done" else 0
+        eta = rundir.duration(to_go / r["pace"]) if to_go and r["pace"] else "-"
         out.append(
             f"{r['run']:<{width}}  {r['state']:<11}  {r['episodes']:>6,} of {r['of']:>6,}  {test:>9}  {eta}"
         )
@@ -343,19 +343,17 @@ def sweep_eta(rows: list[dict[str, Any]], left: int) -> str:
     With none running, one run at a time at the mean measured pace is what rerunning the
     sweep with one worker costs.
     """
-    running = [r for r in rows if r["state"] == "running" and r["pace"]]
-    if left <= 0:
+    measured = [r["pace"] for r in rows if r["pace"]]
+    if left <= 0 or not measured:
         return ""
+    mean = sum(measured) / len(measured)  # a run too new to have a pace goes at the others'
+    running = [(r, r["pace"] or mean) for r in rows if r["state"] == "running"]
     if running:
-        rate = sum(r["pace"] for r in running)
-        seconds = max(left / rate, *((r["of"] - r["episodes"]) / r["pace"] for r in running))
+        rate = sum(pace for _, pace in running)
+        seconds = max(left / rate, *(max(r["of"] - r["episodes"], 0) / pace for r, pace in running))
         how = f"the pace of the {len(running)} running run{'s' if len(running) > 1 else ''}"
     else:
-        measured = [r["pace"] for r in rows if r["pace"]]
-        if not measured:
-            return ""
-        rate, how = sum(measured) / len(measured), "one run at a time at the runs' mean pace"
-        seconds = left / rate
+        rate, how, seconds = mean, "one run at a time at the runs' mean pace", left / mean
     return f", about {rundir.duration(seconds)} at {how} ({60 * rate:.0f} episodes/min)"
 
 

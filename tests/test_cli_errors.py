@@ -283,10 +283,10 @@ def test_bad_input_gives_one_error_line_and_exit_2(case, tmp_path, capsys):
         (["eval", "x", "--episodes", "1.5"], "--episodes: expected a whole number, got '1.5'"),
         (["train", "--overlap", "maybe"], "true or false"),
         (["eval"], "required"),
-        # gymnasium would raise deep in a reset; numpy's seeds stop at 2**32
-        (["eval", "x", "--seed", "-1"], "--seed: must be in [0, 4294967295], got -1"),
-        (["ship", "x", "--seed", "4294967296"], "--seed: must be in [0, 4294967295]"),
-        (["train", "--seed", "-1"], "--seed: must be in [0, 4294967295], got -1"),
+        # gymnasium would raise deep in a reset
+        (["eval", "x", "--seed", "-1"], "--seed: must be at least 0, got -1"),
+        (["ship", "x", "--seed", "-2"], "--seed: must be at least 0, got -2"),
+        (["train", "--seed", "-1"], "--seed: must be at least 0, got -1"),
         (["sweep", "x.json", "--workers", "0"], "--workers: must be at least 1, got 0"),
         (["lab", "--port", "99999"], "--port: must be in [0, 65535], got 99999"),
         (
@@ -358,6 +358,13 @@ def test_an_address_the_lab_cannot_listen_on_is_refused_before_viser_hangs_on_it
 
     with pytest.raises(ValueError, match=word.replace(".", r"\.").replace("(", r"\(")):
         check_bind(host, port)
+
+
+@pytest.mark.parametrize("host", ["127.0.0.1", "localhost", "0.0.0.0", "::", ""])
+def test_the_addresses_the_lab_could_always_bind_still_pass(host):
+    from app.server import check_bind
+
+    check_bind(host, 0)  # "" is every interface to asyncio, as it was before the check
 
 
 def test_a_taken_port_passes_the_check_for_viser_to_move_past(tmp_path):

@@ -23,7 +23,10 @@ def test_each_part_is_placed_in_its_own_range_and_the_other_part_stays():
     moved = box.place(goal, box.click_point(np.array([1.25, 0.65, 2.0]), DOWN, height=0.1))
     np.testing.assert_allclose(moved, [1.25, 0.65, 0.425, 1.35, 0.75, 0.6])  # a flat range ignores the height
     assert grip.height_of(goal) == pytest.approx(0.6 - 0.416)
-    assert grip.height_of(np.array([0, 0, 0, 0, 0, 5.0])) == 0.45  # within the slider's range
+    assert grip.height_of(np.array([0, 0, 0, 0, 0, 5.0])) == pytest.approx(0.3)  # within the part's range
+    assert grip.height_range == pytest.approx((0.0, 0.3)) and box.height_range == (0.0, 0.0)
+    with pytest.raises(ValueError, match=r"Height must be in \[0, 0.30\] for the gripper target, got 0.4"):
+        grip.check_height(0.4)  # a plane above the range's top would refuse every click
     with pytest.raises(ValueError, match="pushandreach goals have no fingers part"):
         Placement.of(COARSE, LOW, HIGH, "fingers")
 

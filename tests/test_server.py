@@ -461,6 +461,10 @@ def test_pushandreach_clicks_place_the_box_or_the_gripper_target_as_chosen(lab):
         s.enqueue(cmd.SetGoal(np.array([1.32, 0.78, 2.0])))  # above the gripper target's range
         s.wait_idle()
         assert "Refused" in s.message.content and "outside" in s.message.content
+        assert s.height.max == pytest.approx(0.3)  # the slider spans the gripper range's 0.3 m
+        s.enqueue(cmd.SetHeight(0.4))  # above its top: refused, the plane stays where it was
+        s.wait_idle()
+        assert "Height must be in \\[0, 0.30\\]" in s.message.content and s.click_height == pytest.approx(0.1)
         s.enqueue(cmd.SetGoalPart("object"))
         s._on_scene_click(SimpleNamespace(ray_origin=(1.25, 0.7, 2.0), ray_direction=down))
         s.wait_idle()
@@ -469,6 +473,17 @@ def test_pushandreach_clicks_place_the_box_or_the_gripper_target_as_chosen(lab):
         s.enqueue(cmd.SetGoalPart("fingers"))
         s.wait_idle()
         assert "Refused" in s.message.content and "no fingers part" in s.message.content
+        # No height carries over to the next env: Reach's slider spans its own 0.3 m and starts at
+        # its goal's height, so a click in the middle of the range lands inside it.
+        s.enqueue(cmd.SetGoalPart("gripper"))
+        s.enqueue(cmd.SetHeight(0.29))
+        s.enqueue(cmd.LoadEnv("reach"))
+        s.wait_idle()
+        assert s.height.visible and s.height.max == pytest.approx(0.3)
+        assert s.click_height == pytest.approx(s.sim.goal[2] - s.sim.low[2])
+        s._on_scene_click(SimpleNamespace(ray_origin=(1.34, 0.75, 2.0), ray_direction=down))
+        s.wait_idle()
+        assert "Refused" not in s.message.content and s.sim.goal[:2] == pytest.approx([1.34, 0.75])
     finally:
         s.close()
 

@@ -359,6 +359,10 @@ def test_the_time_left_is_priced_at_the_running_runs_summed_pace():
     # The last runs of a queue: the slow one's 5,400 episodes at 0.5 a second set the end, not the sum.
     assert sweep_eta(rows[:2], 10800) == ", about 3.0 h at the pace of the 2 running runs (90 episodes/min)"
     assert sweep_eta(rows, 0) == ""
+    # A run too new to have a pace runs at the others' mean (here 1.0), not at none: the queue's
+    # two workers are still two (10,800 episodes at 2.0 a second).
+    fresh = [rows[0], {"state": "running", "pace": None, "episodes": 0, "of": 5400}]
+    assert sweep_eta(fresh, 10800) == ", about 1.5 h at the pace of the 2 running runs (120 episodes/min)"
     assert sweep_eta([{"state": "not started", "pace": None}], 10) == ""
 
 
