@@ -155,6 +155,15 @@ class Progress:
         """Done, with at least `at_least` episodes: a run done at a smaller budget grows by `--resume`."""
         return self.status == DONE and self.episodes >= at_least
 
+    def time_left(self, metrics: list[dict[str, Any]], total: int | None = None) -> str:
+        """Roughly how long the episodes up to `total` (default: the record's) take at the
+        run's own pace ("12 min"), or "-" with nothing left or no pace to go by."""
+        budget = self.total if total is None else total
+        speed = pace(metrics, self.record)
+        if budget is None or speed is None or budget <= self.episodes:
+            return "-"
+        return duration((budget - self.episodes) / speed)
+
     def how_far(self) -> str:
         """E.g. "1,704 of 4,000 episodes", or "not started" when the record says no total."""
         if self.total is None or _count(self.record.get("episodes")) is None:

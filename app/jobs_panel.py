@@ -48,15 +48,10 @@ def goal_options(env: str) -> list[str]:
 def time_left(job: JobInfo) -> str:
     """A running job's remaining time at its recent pace ("~12 min"), else "-": a user
     deciding whether to wait for a job, or cancel it, wants this more than a percentage."""
-    pace = rundir.pace(job.metrics, job.progress)
-    total = job.progress.get("total_episodes") or job.config.get("episodes")
-    try:  # the files are anyone's: an odd count shows no estimate rather than an error
-        left = float(total) - float(job.progress.get("episodes", 0))
-    except (TypeError, ValueError):
-        return "-"
-    if job.status != "running" or pace is None or not 0 < left < float("inf"):
-        return "-"
-    return "~" + rundir.duration(left / pace)
+    progress = rundir.Progress(job.progress)
+    budget = job.config.get("episodes")  # before the trainer's first record, the job's own count
+    left = progress.time_left(job.metrics, None if progress.total or not isinstance(budget, int) else budget)
+    return "~" + left if job.status == "running" and left != "-" else "-"
 
 
 def mark_dot(xs: np.ndarray, curve: np.ndarray, episodes: float) -> np.ndarray:

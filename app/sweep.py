@@ -312,6 +312,7 @@ def run_status(run: RunSpec) -> dict[str, Any]:
         "of": run.episodes,
         "test_success": lines[-1]["test_success"] if lines else None,
         "pace": rundir.pace(lines, progress.record),  # episodes a second while it trains; None: unmeasured
+        "time_left": "-" if state == "done" else progress.time_left(lines, run.episodes),
     }
 
 
@@ -323,10 +324,9 @@ def status_lines(groups: list[list[RunSpec]]) -> list[str]:
     out = [f"{'run':<{width}}  {'state':<11}  {'episodes':>15}  last test  time left"]
     for r in rows:
         test = "-" if r["test_success"] is None else f"{r['test_success']:.2f}"
-        to_go = max(r["of"] - r["episodes"], 0) if r["state"] != "done" else 0
-        eta = rundir.duration(to_go / r["pace"]) if to_go and r["pace"] else "-"
         out.append(
-            f"{r['run']:<{width}}  {r['state']:<11}  {r['episodes']:>6,} of {r['of']:>6,}  {test:>9}  {eta}"
+            f"{r['run']:<{width}}  {r['state']:<11}  {r['episodes']:>6,} of {r['of']:>6,}  {test:>9}  "
+            f"{r['time_left']}"
         )
     done = sum(r["state"] == "done" for r in rows)
     left = sum(max(r["of"] - r["episodes"], 0) for r in rows if r["state"] != "done")

@@ -702,7 +702,11 @@ def test_a_running_jobs_time_left_comes_from_its_own_pace(tmp_path):
     assert time_left(job(progress={"episodes": 200}, config={"episodes": 260})) == "~2 min"
     assert time_left(job(status="cancelled")) == "-"
     assert time_left(job(metrics=evals[:1])) == "-"  # one evaluation: nothing to measure a pace by
-    assert time_left(job(progress={"episodes": "x", "total_episodes": 1000})) == "-"  # odd files: no estimate
+    # Odd files raise nothing: a count that is not one reads as none done (1,000 at 0.5 a second).
+    assert time_left(job(progress={"episodes": "x", "total_episodes": 1000})) == "~33 min"
+    assert (
+        time_left(job(progress={"episodes": 200, "total_episodes": "many"}, config={"episodes": "?"})) == "-"
+    )
 
 
 def test_watch_a_job_learn_loads_each_new_checkpoint(lab):
