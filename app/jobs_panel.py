@@ -87,6 +87,7 @@ class JobsPanel:
         self._mark: tuple[str, float] | None = None  # (job, episodes of the checkpoint shown)
         self._done: set[str] = set()
         self._last_key: object = None
+        self._train_env = "push"  # the train job's env while the form shows a transfer
         self.closed = threading.Event()
         gui = client.gui
         with gui.add_folder("Jobs"):  # the Train tab's only content: open, not an empty-looking tab
@@ -144,9 +145,11 @@ class JobsPanel:
 
     def _kind_changed(self) -> None:
         transfer = self.kind.value == "transfer"
+        if transfer and self.env.value in ENVS:
+            self._train_env = str(self.env.value)  # back to "train" returns to it
         self.source.visible = transfer
         self.env.options = list(TRANSFER_ENVS if transfer else ENVS)
-        self.env.value = TRANSFER_ENVS[0] if transfer else "push"
+        self.env.value = TRANSFER_ENVS[0] if transfer else self._train_env
         self._env_changed()
 
     def _refresh_sources(self) -> None:

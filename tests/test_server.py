@@ -262,8 +262,8 @@ def test_jobs_panel_launches_from_the_gui_and_lists_the_new_agent(lab):
         assert "Refused" in s.message.content and "choose a trained Push agent" in s.message.content
         panel.kind.value = "train"
         panel._kind_changed()
-        assert (
-            list(panel.env.options) == list(ENVS) and panel.env.value == "push" and not panel.source.visible
+        assert (  # back to the env the train form had (reach), not a default
+            list(panel.env.options) == list(ENVS) and panel.env.value == "reach" and not panel.source.visible
         )
     finally:
         s.close()
