@@ -474,9 +474,10 @@ class Session:
     def _random_goal(self) -> None:
         assert self.sim is not None
         self.sim.random_goal(self.rng)
+        before = self.click_height
         self._sync_height()
-        if self.sim.coarse.dim == 3:  # at another height the map is another map
-            self._refresh_value_map()
+        if self.click_height != before and self.sim.coarse.dim == 3:  # (dim > 3: _goal_changed does)
+            self._refresh_value_map()  # the map lies on the plane, which moved with the goal
         self._goal_changed()
 
     def _goal_changed(self) -> None:
