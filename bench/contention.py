@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -49,7 +50,7 @@ ARRANGEMENTS = (
 
 #: What runs beside the measured run. A second run is what a sweep of two workers, or a lab
 #: job beside a terminal run, puts there: it learns, collects and evaluates, not just spins.
-COMPETITORS = ("none", "one busy core", "a second run (1 thread)")
+COMPETITORS = ("none", "one busy core", "a second run (1 thread)", "the lab with a browser tab")
 
 
 def _train_cmd(run: Path, threads: int, flags: tuple[str, ...] = ()) -> list[str]:
@@ -67,12 +68,19 @@ def train_for(seconds: float, threads: int, flags: tuple[str, ...], env: dict, c
             "none": None,
             "one busy core": [sys.executable, "-c", BUSY],
             "a second run (1 thread)": _train_cmd(Path(d) / "rival", 1, ("--seed", "1", *OFF)),
+            "the lab with a browser tab": [sys.executable, str(ROOT / "bench" / "lab_tab.py")],
         }[competitor]
+        # Its own process group: the lab's Chromium and its helpers go with it.
         competitor_proc = (
-            subprocess.Popen(rival, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            subprocess.Popen(
+                rival, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, start_new_session=True
+            )
             if rival
             else None
         )
+        if competitor == "the lab with a browser tab":  # measure once the tab plays, not while it loads
+            assert competitor_proc is not None and competitor_proc.stdout is not None
+            competitor_proc.stdout.readline()
         child = subprocess.Popen(
             cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, **env}
         )
@@ -84,7 +92,7 @@ def train_for(seconds: float, threads: int, flags: tuple[str, ...], env: dict, c
             child.terminate()
             child.wait(30)
             if competitor_proc is not None:
-                competitor_proc.kill()
+                os.killpg(competitor_proc.pid, signal.SIGKILL)
                 competitor_proc.wait(30)
         span = max(end["wall_s"] - start["wall_s"], 1e-9)
         return {
@@ -156,6 +164,11 @@ def main() -> None:
         "--second-run", action="store_true", help="also measure beside a second training run (1 thread)"
     )
     p.add_argument(
+        "--lab-tab",
+        action="store_true",
+        help="also measure beside the lab with a browser tab playing rollouts",
+    )
+    p.add_argument(
         "--only", action="append", default=[], metavar="LABEL", help="only this arrangement (repeatable)"
     )
     args = p.parse_args()
@@ -170,7 +183,13 @@ def main() -> None:
     if args.only and not args.no_write:
         p.error("--only measures part of the table: add --no-write (RESULTS keeps the full one)")
     chosen = [a for a in ARRANGEMENTS if not args.only or a[0] in args.only]
-    competitors = COMPETITORS if args.second_run else COMPETITORS[:2]
+    competitors = [
+        c
+        for c in COMPETITORS
+        if c in COMPETITORS[:2]
+        or (c == COMPETITORS[2] and args.second_run)
+        or (c == COMPETITORS[3] and args.lab_tab)
+    ]
     for label, threads, flags, env in chosen:
         for competitor in competitors:
             rows[(label, competitor)] = train_for(args.seconds, threads, flags, env, competitor)
@@ -178,6 +197,7 @@ def main() -> None:
     lines = [
         f"`python bench/contention.py --seconds {args.seconds:g}"
         + (" --second-run" if args.second_run else "")
+        + (" --lab-tab" if args.lab_tab else "")
         + "".join(f" --only '{t}'" for t in args.only)
         + f"` on {os.cpu_count()} cores "
         "(the cpu preset on FetchPush, OBJGRIP-fa, progress.json counters after warm-up):",
