@@ -87,9 +87,13 @@ def train_for(seconds: float, threads: int, flags: tuple[str, ...], env: dict, c
         try:
             start = _wait_progress(run / "progress.json", lambda p: p.get("updates", 0) > 0, 300)
             time.sleep(seconds)
-            end = _read(run / "progress.json")
+            # progress.json is written once a batch of episodes (300 updates here): a run slower
+            # than a batch per `seconds` would show none, so wait for the next write.
+            end = _wait_progress(run / "progress.json", lambda p: p["updates"] > start["updates"], 600)
         finally:
-            child.terminate()
+            # SIGKILL, not SIGTERM: a stopped run saves its whole state first, which beside a
+            # competitor can take minutes, and this one is thrown away.
+            child.kill()
             child.wait(30)
             if competitor_proc is not None:
                 os.killpg(competitor_proc.pid, signal.SIGKILL)
