@@ -176,10 +176,11 @@ def pace(metrics: list[dict[str, Any]], now: dict[str, Any] | None = None, point
     `now` (its progress record, written after every batch, so one evaluation is enough).
 
     Why from the files and not the clock: a run's `wall_s` counts only the time it trained
-    (it survives a resume, and a stopped run's pause is not in it), so the estimate is what
-    the run will take once it runs, whenever that is. Never from episode 0: the warm-up
-    episodes train nothing and would make every estimate too short. None when there are
-    not two timed points to measure between.
+    (it survives a resume, and the time between a stop and its resume is not in it), so the
+    estimate is what the run will take once it runs, whenever that is. A run frozen by
+    SIGSTOP mid-batch does count the freeze, until its next evaluations push it out. Never
+    from episode 0: the warm-up episodes train nothing and would make every estimate too
+    short. None when there are not two timed points to measure between.
     """
     timed = [m for m in [*metrics[-points:], now or {}] if _timed(m)]
     if len(timed) < 2:
