@@ -84,12 +84,19 @@ class JobInfo:
     error: str = ""
 
     @property
+    def counts(self) -> tuple[int, int | None]:
+        """(episodes done, episodes to train): the trainer's record, else (before its first
+        record) the job's own request; None where neither says a count."""
+        progress = rundir.Progress(self.progress)
+        asked = self.config.get("episodes")
+        if progress.total is not None:
+            return progress.episodes, progress.total
+        return progress.episodes, asked if isinstance(asked, int) and not isinstance(asked, bool) else None
+
+    @property
     def fraction(self) -> float:
-        total = self.progress.get("total_episodes") or self.config.get("episodes") or 1
-        try:
-            return min(1.0, max(0.0, float(self.progress.get("episodes", 0)) / float(total)))
-        except (TypeError, ValueError, ZeroDivisionError):
-            return 0.0
+        done, total = self.counts
+        return min(1.0, max(0.0, done / total)) if total and total > 0 else 0.0
 
 
 def safe_child(root: Path, name: str) -> Path:

@@ -48,9 +48,7 @@ def goal_options(env: str) -> list[str]:
 def time_left(job: JobInfo) -> str:
     """A running job's remaining time at its recent pace ("~12 min"), else "-": a user
     deciding whether to wait for a job, or cancel it, wants this more than a percentage."""
-    progress = rundir.Progress(job.progress)
-    budget = job.config.get("episodes")  # before the trainer's first record, the job's own count
-    left = progress.time_left(job.metrics, None if progress.total or not isinstance(budget, int) else budget)
+    left = rundir.Progress(job.progress).time_left(job.metrics, job.counts[1])
     return "~" + left if job.status == "running" and left != "-" else "-"
 
 
@@ -246,9 +244,8 @@ class JobsPanel:
         rows = ["| job | status | episodes | test success | time left |", "|---|---|---|---|---|"]
         for j in jobs[-8:]:
             succ = f"{j.metrics[-1]['test_success']:.2f}" if j.metrics else "-"
-            total = j.progress.get("total_episodes", j.config.get("episodes", "?"))
-            done = j.progress.get("episodes", 0)
-            counts = escape(f"{done}/{total}")
+            done, total = j.counts
+            counts = escape(f"{done}/{'?' if total is None else total}")
             rows.append(f"| {escape(j.name)} | {escape(j.status)} | {counts} | {succ} | {time_left(j)} |")
         errors = [
             f"**{escape(j.name)} failed:**\n{code_block(j.error)}"

@@ -699,6 +699,9 @@ def test_a_running_jobs_time_left_comes_from_its_own_pace(tmp_path):
         return JobInfo("j", tmp_path, status, config or {}, progress, metrics)
 
     assert time_left(job()) == "~27 min"  # 800 episodes at 0.5 a second
+    assert job().counts == (200, 1000) and job().fraction == 0.2
+    assert job(progress={}, config={"episodes": 16}).counts == (0, 16)  # before the trainer's first record
+    assert job(progress={"episodes": 5, "total_episodes": 0}).fraction == 0.0  # a forged record: no division
     assert time_left(job(progress={"episodes": 200}, config={"episodes": 260})) == "~2 min"
     assert time_left(job(status="cancelled")) == "-"
     assert time_left(job(metrics=evals[:1])) == "-"  # one evaluation: nothing to measure a pace by
