@@ -319,7 +319,11 @@ def run_status(run: RunSpec) -> dict[str, Any]:
 def status_lines(groups: list[list[RunSpec]]) -> list[str]:
     """A table of every run's `run_status`, then how many are done, how many episodes remain,
     and roughly how long they take: a sweep that outlasts sittings is planned in hours."""
-    rows = [run_status(r) for g in groups for r in g]
+    runs = [r for g in groups for r in g]
+    rows = [run_status(r) for r in runs]
+    if len({r.out for r in runs}) > 1:  # a queue of specs: name each run with its spec's output dir
+        for row, run in zip(rows, runs, strict=True):
+            row["run"] = f"{run.out.name}/{row['run']}"
     width = max(len(r["run"]) for r in rows)
     out = [f"{'run':<{width}}  {'state':<11}  {'episodes':>15}  last test  time left"]
     for r in rows:

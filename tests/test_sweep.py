@@ -397,5 +397,11 @@ def test_several_specs_run_as_one_queue_checked_before_anything_starts(tmp_path,
         rundir.read_progress(d).finished(2)
         for d in (tmp_path / "a/reach-grip-futureactual-s0", tmp_path / "b/reach-grip-futureactual-s1")
     ] == [True, True]
+    capsys.readouterr()  # the sweep's own report
     assert main(["sweep", str(first), str(second), "--status"]) == 0
-    assert capsys.readouterr().out.splitlines()[-1] == "2 of 2 runs done; 0 episodes to go"
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[-1] == "2 of 2 runs done; 0 episodes to go"
+    assert [line.split()[0] for line in lines[1:-1]] == [
+        "a/reach-grip-futureactual-s0",
+        "b/reach-grip-futureactual-s1",
+    ]
