@@ -431,12 +431,11 @@ class Session:
     def _place(self, part: str) -> None:
         """Clicks and Set goal now place `part`; the outline and the Height slider follow it."""
         assert self.sim is not None
-        coarse = self.sim.coarse
-        self.placement = placed = Placement.of(coarse, self.sim.low, self.sim.high, part)
+        self.placement = placed = Placement.of(self.sim.coarse, self.sim.low, self.sim.high, part)
         self.part_dd.value = placed.label
         self.height.visible = placed.in_air
-        lead = part == coarse.lead.name  # the object's start square belongs with its target only
-        self.region.show(placed.low, placed.high, self.sim.start_region if lead else None)
+        # the object's start square belongs with its target only
+        self.region.show(placed.low, placed.high, self.sim.start_region if self._placing_lead() else None)
         self.height.max = max(placed.height_range[1], 0.01)
         self._sync_height()
         self.goal_vec.value = tuple(float(v) for v in placed.point(self.sim.goal))
