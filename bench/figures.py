@@ -17,6 +17,13 @@ Only finished runs are plotted and tabled: a panel that is still growing would o
 draw each configuration's mean only as far as its newest seed, and give that seed's
 "final" success at whatever episode it had reached. The runs still going are listed under
 the table with how far they are.
+
+Each finished run's curve (its config.json, metrics.jsonl and progress.json, a few KB) is
+first kept under `docs/curves/<sweep dir>/<run>/`, committed, and the panels are drawn from
+there. Run directories live in the gitignored runs/ of one machine, and session 15's machine
+came back without them: hours of finished runs then survived only as figures nobody could
+redraw. A kept curve is never removed by a later call, so rerunning this script after such a
+loss draws the same panels, plus whatever has finished since.
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from agent import rundir  # noqa: E402
+from agent.checkpoint import atomic_write_bytes  # noqa: E402
 from app.plot import expand_runs, plot  # noqa: E402
 from bench.results import write_block  # noqa: E402
 
@@ -130,10 +138,43 @@ def growth(run: Path) -> tuple[bool, str]:
     return progress.finished(), far
 
 
+CURVES = ROOT / "docs" / "curves"
+CURVE_FILES = (rundir.CONFIG, rundir.METRICS, rundir.PROGRESS)
+
+
+def keep_curve(run: Path, dest: Path) -> None:
+    """Copy a finished run's curve files into `dest`, each atomically and progress.json last,
+    so a kept curve reads as finished only once its other files are in. All are read before
+    any is written, through the run-dir reader, which takes regular files only: a run dir is
+    anyone's, and docs/ is committed."""
+    files = {name: rundir.read_regular(run / name, rundir.MAX_METRICS_BYTES) for name in CURVE_FILES}
+    for name, data in files.items():
+        if not (dest / name).is_file() or (dest / name).read_bytes() != data:
+            atomic_write_bytes(dest / name, data)
+
+
+def kept_runs(
+    sources: tuple[str, ...], curves: Path = CURVES, root: Path = ROOT
+) -> tuple[list[Path], list[Path]]:
+    """(the kept curves of a panel's runs, its unfinished runs that have none yet).
+
+    Every finished run under `sources` (sweep output dirs relative to `root`) is kept
+    first; a run being trained again under a name that already has a kept curve (a rerun
+    after a lost machine) stays drawn from its kept curve until the rerun finishes.
+    """
+    unfinished = []
+    for source in sources:
+        for run in expand_runs([root / source]):
+            if growth(run)[0]:
+                keep_curve(run, curves / Path(source).name / run.name)
+            elif not (curves / Path(source).name / run.name / rundir.CONFIG).is_file():
+                unfinished.append(run)
+    kept = expand_runs([curves / Path(s).name for s in sources])
+    return [d for d in kept if growth(d)[0]], unfinished
+
+
 def block(runs: tuple[str, ...], png: str, title: str, spec: str) -> list[str] | None:
-    dirs = expand_runs([ROOT / r for r in runs])
-    state = {d: growth(d) for d in dirs}
-    finished = [d for d in dirs if state[d][0]]
+    finished, growing_dirs = kept_runs(runs)
     if not finished:
         return None
     summary = plot(finished, ROOT / png, title)
@@ -152,7 +193,7 @@ def block(runs: tuple[str, ...], png: str, title: str, spec: str) -> list[str] |
         best, final = (", ".join(f"{v:.2f}" for v in s[k]) for k in ("best", "final"))
         to5, to9 = fmt(s["episodes_to_0.5"]), fmt(s["episodes_to_0.9"])
         lines.append(f"| {label} | {s['seeds']} | {to5} | {to9} | {best} | {final} |")
-    growing = [f"{d.name} ({state[d][1]})" for d in dirs if not state[d][0]]
+    growing = [f"{d.name} ({growth(d)[1]})" for d in growing_dirs]
     if growing:
         lines += ["", "Not finished, so not in the plot or the table: " + "; ".join(growing) + "."]
     return lines

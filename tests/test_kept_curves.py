@@ -1,0 +1,72 @@
+"""bench/figures.py keeps finished runs' curves in docs/curves so a lost runs/ loses no panel."""
+
+import json
+import os
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from agent.rundir import UnreadableFile  # noqa: E402
+from bench.figures import CURVE_FILES, kept_runs  # noqa: E402
+
+
+def make_run(root: Path, name: str, status: str, episodes: int, total: int = 400) -> Path:
+    run = root / "runs" / "panel" / name
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"env": "push", "goal": "objgrip", "relabel": "future"}))
+    lines = [{"episodes": e, "test_success": e / total} for e in range(200, episodes + 1, 200)]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(m) + "\n" for m in lines))
+    (run / "progress.json").write_text(
+        json.dumps({"status": status, "episodes": episodes, "total_episodes": total})
+    )
+    (run / "resume").mkdir()  # the big state, which is not kept
+    return run
+
+
+def test_a_finished_run_is_kept_and_still_drawn_after_the_runs_dir_is_lost(tmp_path):
+    done = make_run(tmp_path, "push-objgrip-future-s0", "done", 400)
+    growing = make_run(tmp_path, "push-objgrip-future-s1", "running", 200)
+    curves = tmp_path / "curves"
+
+    kept, unfinished = kept_runs(("runs/panel",), curves=curves, root=tmp_path)
+    assert kept == [curves / "panel" / done.name]
+    assert unfinished == [growing]
+    for name in CURVE_FILES:
+        assert (kept[0] / name).read_bytes() == (done / name).read_bytes()
+    assert not (kept[0] / "resume").exists()
+
+    shutil.rmtree(tmp_path / "runs")  # the machine comes back without runs/
+    assert kept_runs(("runs/panel",), curves=curves, root=tmp_path) == (kept, [])
+
+
+def test_a_rerun_under_a_kept_name_neither_hides_the_curve_nor_replaces_it_before_it_finishes(tmp_path):
+    make_run(tmp_path, "push-objgrip-future-s0", "done", 400)
+    curves = tmp_path / "curves"
+    kept, _ = kept_runs(("runs/panel",), curves=curves, root=tmp_path)
+    before = (kept[0] / "metrics.jsonl").read_bytes()
+
+    shutil.rmtree(tmp_path / "runs")
+    rerun = make_run(tmp_path, "push-objgrip-future-s0", "running", 200)
+    assert kept_runs(("runs/panel",), curves=curves, root=tmp_path) == (kept, [])
+    assert (kept[0] / "metrics.jsonl").read_bytes() == before
+
+    (rerun / "progress.json").write_text(
+        json.dumps({"status": "done", "episodes": 400, "total_episodes": 400})
+    )
+    (rerun / "metrics.jsonl").write_text(json.dumps({"episodes": 400, "test_success": 1.0}) + "\n")
+    kept_runs(("runs/panel",), curves=curves, root=tmp_path)
+    assert (kept[0] / "metrics.jsonl").read_bytes() == (rerun / "metrics.jsonl").read_bytes()
+
+
+def test_a_linked_file_in_a_finished_run_is_refused_not_copied_into_docs(tmp_path):
+    run = make_run(tmp_path, "push-objgrip-future-s0", "done", 400)
+    secret = tmp_path / "secret"
+    secret.write_text("not a curve")
+    (run / "metrics.jsonl").unlink()
+    os.symlink(secret, run / "metrics.jsonl")
+    with pytest.raises(UnreadableFile, match="symbolic link"):
+        kept_runs(("runs/panel",), curves=tmp_path / "curves", root=tmp_path)
+    assert not (tmp_path / "curves" / "panel" / run.name).exists()  # nothing half kept
