@@ -212,12 +212,13 @@ def paper(env: str = "push", **overrides: Any) -> TrainConfig:
 #: same numbers as one thread, is level with two alone (0.90-1.0 of their speed) and keeps
 #: 0.70-0.74 of its own beside a busy core (`bench/contention.py`, RESULTS "Threads under
 #: contention"). Lab jobs and shared sweeps turn the actor thread off.
+#: amp: bf16 where the device multiplies it in hardware (2.6-3.0x the plain fp32 update on an
+#: AMX CPU), fp32 elsewhere (emulated bf16 is ~40x slower): `agent.precision.native_bf16`.
 CPU_CHANGES: dict[str, Any] = dict(
     preset="cpu",
     n_envs=8,
     hidden=256,
     batch_size=1024,
-    amp="bf16",
     warmup_transitions=2000,
     threads=1,
     actor_thread=True,
@@ -225,11 +226,17 @@ CPU_CHANGES: dict[str, Any] = dict(
 
 
 def cpu(env: str = "push", **overrides: Any) -> TrainConfig:
-    """Tuned for a 2-core CPU: narrower nets in bf16 at the paper's replay ratio.
+    """Tuned for a 2-core CPU: narrower nets, in bf16 where the CPU has bf16 units, at the
+    paper's replay ratio.
 
     Everything else (update ratio, targets, learning rates, exploration) is the paper's.
+    The precision is the one field that depends on the machine; a run records the one it
+    took in config.json, and `--resume` keeps it wherever the run goes on.
     """
-    return paper(env, **{**CPU_CHANGES, **overrides})
+    from agent.precision import native_bf16
+
+    amp = "bf16" if native_bf16(overrides.get("device", "cpu")) else "none"
+    return paper(env, **{**CPU_CHANGES, "amp": amp, **overrides})
 
 
 def preset(name: str, env: str, **overrides: Any) -> TrainConfig:

@@ -15,6 +15,21 @@ import torch
 from torch import nn
 
 
+def native_bf16(device: str = "cpu") -> bool:
+    """Whether `device` multiplies bf16 in hardware, so that bf16 pays: on a CPU, AMX tiles or
+    AVX512-BF16; on a GPU, what torch.cuda says.
+
+    Why ask: where the CPU has neither (AVX2 only, e.g. an AMD EPYC Zen 3), oneDNN emulates
+    bf16 and a learner update runs ~40x slower than in fp32 (`bench/learner.py`, 2026-12-18:
+    0.3 against 12.7 gradient steps/s at the paper's size), where on an AMX CPU it was 2.6x
+    faster. The `cpu` preset takes bf16 only where this holds.
+    """
+    if device.startswith("cuda"):
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")  # torch.cpu's own checks
+    return any(getattr(torch.cpu, name, lambda: False)() for name in probes)
+
+
 class WorkingParams:
     """The tensors `net` computes with during learning, in `net.parameters()` order.
 

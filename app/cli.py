@@ -112,6 +112,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
+    from agent.precision import native_bf16
     from agent.rundir import run_name
     from agent.runstate import check_fresh, holds_run, read_config
     from agent.train import Cancelled, Trainer
@@ -170,6 +171,12 @@ def _train(args: argparse.Namespace) -> int:
         whole = -(-cfg.episodes // cfg.n_envs) * cfg.n_envs
         print(
             f"trains {whole} episodes: whole batches of its {cfg.n_envs} envs ({cfg.episodes} asked)",
+            file=sys.stderr,
+        )
+    if cfg.amp == "bf16" and not native_bf16(cfg.device):
+        print(
+            f"note: this run computes in bf16, which {cfg.device} emulates (no AMX or AVX512-BF16): "
+            "expect it ~40x slower than --amp none",
             file=sys.stderr,
         )
     bar = None

@@ -36,14 +36,17 @@ def run_label(config: dict[str, Any]) -> str:
         raise ValueError(f"{CONFIG}: 'extra' must be an object and 'preset' a string")
     try:
         label = paper_label(config["env"], config["goal"], config["relabel"])
-        default_amp = preset(config.get("preset", "paper"), config["env"], goal=config["goal"]).amp
+        preset(config.get("preset", "paper"), config["env"], goal=config["goal"])
     except ValueError as e:  # unknown env, goal space or preset
         raise ValueError(f"{CONFIG}: {e}") from None
     if extra.get("init"):
         label += " (transfer)"
-    if config.get("amp", default_amp) != default_amp:  # e.g. the cpu preset run in fp32
-        label += f" [amp={config['amp']}]"
     return f"{config['env']} {label}"
+
+
+def _precision(config: dict[str, Any]) -> str:
+    amp = config.get("amp", "none")
+    return amp if isinstance(amp, str) else repr(amp)
 
 
 def expand_runs(paths: list[Path]) -> list[Path]:
@@ -74,8 +77,8 @@ def _runs_named(path: Path) -> list[Path]:
     return runs
 
 
-def load_run(run: Path) -> tuple[str, tuple[np.ndarray, np.ndarray]] | None:
-    """(label, (episodes, test_success)) of one run; None while it has no evaluation yet.
+def load_run(run: Path) -> tuple[str, str, tuple[np.ndarray, np.ndarray]] | None:
+    """(label, precision, (episodes, test_success)) of one run; None while it has no evaluation yet.
 
     Lines of metrics.jsonl that are not JSON objects with numeric `episodes` and
     `test_success` are skipped; a file with content but no such line is an error.
@@ -84,7 +87,7 @@ def load_run(run: Path) -> tuple[str, tuple[np.ndarray, np.ndarray]] | None:
         config = read_json_object(run / CONFIG)
         if not config:
             raise UnreadableFile(f"{CONFIG}: missing or an empty object")
-        label = run_label(config)
+        label, amp = run_label(config), _precision(config)
         lines = read_metrics(run / METRICS)
         if not lines and (run / METRICS).is_file() and (run / METRICS).stat().st_size > 0:
             raise UnreadableFile(
@@ -97,20 +100,31 @@ def load_run(run: Path) -> tuple[str, tuple[np.ndarray, np.ndarray]] | None:
         raise ValueError(f"{run}: {e}") from None
     if not lines:
         return None
-    return label, (np.array([m["episodes"] for m in lines]), np.array([m["test_success"] for m in lines]))
+    return (
+        label,
+        amp,
+        (np.array([m["episodes"] for m in lines]), np.array([m["test_success"] for m in lines])),
+    )
 
 
 def load_curves(run_dirs: list[Path]) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
     """label -> [(episodes, test_success)] per run (seed); runs not yet evaluated are left out.
 
+    A label names the precision (`[amp=bf16]`) only where runs of that label differ in it:
+    the `cpu` preset computes in bf16 or fp32 by the machine (`agent.precision.native_bf16`),
+    so the label must not depend on where it is drawn, yet a bf16 run and an fp32 one of the
+    same configuration are two curves, not two seeds of one.
+
     A path that does not exist or holds no run, and a run whose files are damaged, is a
     ValueError naming it.
     """
+    loaded = [load_run(run) for p in map(Path, run_dirs) for run in _runs_named(p)]
+    precisions: dict[str, set[str]] = defaultdict(set)
+    for label, amp, _ in filter(None, loaded):
+        precisions[label].add(amp)
     groups: dict[str, list[tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
-    for d in [run for p in map(Path, run_dirs) for run in _runs_named(p)]:
-        loaded = load_run(d)
-        if loaded is not None:
-            groups[loaded[0]].append(loaded[1])
+    for label, amp, curve in filter(None, loaded):
+        groups[label + (f" [amp={amp}]" if len(precisions[label]) > 1 else "")].append(curve)
     return dict(groups)
 
 

@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/pack.py --seconds 20 --rounds 3    # ~4 minutes; writes docs/RESULTS.md
 
-Each arrangement trains 4 `cpu`-preset Push learners (3x256, batch 1024, bf16; each
+Each arrangement trains 4 `cpu`-preset Push learners (3x256, batch 1024, the preset's precision; each
 member samples its own relabelled batches from its own buffer) for a fixed time, in
 worker processes started together, and reports the aggregate gradient steps per second
 summed over the 4 runs (a run's training transitions/s is twice that: the preset's
@@ -190,11 +190,14 @@ def main() -> None:
             best[label] = max(best[label], measure(processes, runs, packed, threads, args.seconds))
         print(f"round {r + 1}:", {k: round(v, 1) for k, v in best.items()}, flush=True)
     ref = max(best[label] for label, _, _, packed, _ in ARRANGEMENTS if not packed)
+    from agent.config import cpu
+
+    precision = "bf16" if cpu("push").amp == "bf16" else "fp32"
     lines = [
         f"Command: `.venv/bin/python bench/pack.py --seconds {args.seconds:g} --rounds {args.rounds}` "
         f"({time.strftime('%Y-%m-%d')}, {platform.processor() or platform.machine()}, torch "
         f"{__import__('torch').__version__}). {RUNS} `cpu`-preset Push OBJGRIP-fa learners (3x256, batch "
-        f"1024, bf16), each on its own buffer; best of {args.rounds} interleaved rounds.",
+        f"1024, {precision}), each on its own buffer; best of {args.rounds} interleaved rounds.",
         "",
         f"| arrangement of {RUNS} runs | gradient steps/s, all runs | vs best separate |",
         "|---|---|---|",

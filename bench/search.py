@@ -3,8 +3,8 @@
     .venv/bin/python bench/search.py --trials 6 --trial-minutes 20     # one core, ~2 hours
     .venv/bin/python bench/search.py --summarize-only                   # table + log into docs/
 
-The method stays the paper's (DDPG + HER, OBJGRIP, futureactual, bf16 learner, one torch
-thread); the search moves only the knobs a user of the `cpu` preset would (`RANGES`). Each
+The method stays the paper's (DDPG + HER, OBJGRIP, futureactual, the preset's precision, one
+torch thread); the search moves only the knobs a user of the `cpu` preset would (`RANGES`). Each
 trial trains Push on a seed of its own (`SEARCH_SEED_BASE` + trial number; the winner is
 then checked with `bench/end_to_end.py` on seeds below 1,000) under end_to_end's rule: a
 24-episode evaluation at 0.9, confirmed on 100 fresh episodes, here drawn from a seed range
@@ -57,7 +57,9 @@ TARGET = 0.9
 SEARCH_SEED_BASE = 50_000
 #: The trials' 100-episode confirmations; end_to_end's own start at 2,000,000,011.
 SEARCH_CONFIRM_SEED_BASE = 1_500_000_011
-FIXED = dict(env="push", goal="objgrip", relabel="futureactual", amp="bf16", threads=1)
+#: The precision is the preset's own, by the machine (bf16 only on bf16 units): a trial in
+#: emulated bf16 would measure the emulation. It is part of the study's budget (below).
+FIXED = dict(env="push", goal="objgrip", relabel="futureactual", threads=1)
 
 #: The searched fields: ("float", low, high, log) or ("choice", options). Each range holds the
 #: `cpu` preset's own value, so the preset is a point of the space (trial 0).
@@ -144,7 +146,7 @@ def objective(trial: Any, runs: Path, cap_minutes: float, episodes: int) -> floa
     return censored_minutes(hit["wall_s"] / 60 if hit else None, best, cap_minutes)
 
 
-def study(storage_path: Path, budget: dict[str, float] | None, sampler_seed: int = 0):
+def study(storage_path: Path, budget: dict[str, Any] | None, sampler_seed: int = 0):
     """The study at `storage_path`: created with this budget, or reopened if it was made with it.
 
     `budget` None reopens the study whatever its budget (to summarize it).
@@ -252,7 +254,13 @@ def main() -> None:
     ap.add_argument("--summarize-only", action="store_true")
     ap.add_argument("--no-write", action="store_true", help="print the log; leave RESULTS.md and docs/")
     args = ap.parse_args()
-    budget = None if args.summarize_only else {"trial_minutes": args.trial_minutes, "episodes": args.episodes}
+    # Minutes in bf16 on an AMX CPU and in fp32 elsewhere do not compare: the precision is budget.
+    amp = preset("cpu", "push").amp
+    budget = (
+        None
+        if args.summarize_only
+        else {"trial_minutes": args.trial_minutes, "episodes": args.episodes, "amp": amp}
+    )
     s = study(args.storage, budget, args.sampler_seed)
     if not args.summarize_only:
         runs = args.storage.parent

@@ -57,3 +57,22 @@ def test_working_copies_follow_an_in_place_load():
     first_weight = agent.working["actor"].get()[0]
     assert first_weight.dtype == torch.bfloat16
     torch.testing.assert_close(first_weight, other.net[0].weight.detach().bfloat16(), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("native, expected", [(True, "bf16"), (False, "none")])
+def test_the_cpu_preset_takes_bf16_only_where_the_cpu_multiplies_it_in_hardware(
+    monkeypatch, native, expected
+):
+    import agent.precision
+
+    asked = []
+    monkeypatch.setattr(agent.precision, "native_bf16", lambda device="cpu": asked.append(device) or native)
+    assert cpu("push").amp == expected
+    assert cpu("push", device="cuda:1").amp == expected and asked[-1] == "cuda:1"
+    assert cpu("push", amp="bf16").amp == "bf16" and cpu("push", amp="none").amp == "none"  # asked for
+
+
+def test_this_machine_reports_its_bf16_units_as_torch_sees_them():
+    from agent.precision import native_bf16
+
+    assert native_bf16("cpu") == (torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())

@@ -405,3 +405,23 @@ def test_several_specs_run_as_one_queue_checked_before_anything_starts(tmp_path,
         "a/reach-grip-futureactual-s0",
         "b/reach-grip-futureactual-s1",
     ]
+
+
+def test_a_label_names_the_precision_only_where_runs_of_one_configuration_differ_in_it(tmp_path):
+    def run(name, amp, preset="cpu"):
+        d = tmp_path / name
+        d.mkdir()
+        config = {"env": "push", "goal": "objgrip", "relabel": "futureactual", "preset": preset, "amp": amp}
+        (d / "config.json").write_text(json.dumps(config))
+        (d / "metrics.jsonl").write_text(json.dumps({"episodes": 100, "test_success": 0.5}) + "\n")
+        return d
+
+    bf16, fp32, fp32_b = run("a", "bf16"), run("b", "none"), run("c", "none")
+    # The cpu preset's precision follows the machine: two fp32 seeds are one curve wherever drawn.
+    assert set(load_curves([fp32, fp32_b])) == {"push OBJGRIP-fa"}
+    assert set(load_curves([bf16])) == {"push OBJGRIP-fa"}
+    mixed = load_curves([bf16, fp32, fp32_b])
+    assert {k: len(v) for k, v in mixed.items()} == {
+        "push OBJGRIP-fa [amp=bf16]": 1,
+        "push OBJGRIP-fa [amp=none]": 2,
+    }
