@@ -302,12 +302,12 @@ def _sweep(args: argparse.Namespace) -> int:
 
     groups = load_specs(args.spec)
     if args.status:
-        print("\n".join(status_lines(groups)))
+        print("\n".join(status_lines(groups, args.kept)))
         return 0
     n = sum(len(g) for g in groups)
     names = " ".join(str(s) for s in args.spec)
     print(f"sweep {names}: {n} runs in {len(groups)} group(s), backend {args.backend}", file=sys.stderr)
-    results = run_sweep(groups, args.backend, args.workers, args.address)
+    results = run_sweep(groups, args.backend, args.workers, args.address, args.kept)
     return 0 if all(r["status"].startswith("done") for r in results) else 1
 
 
@@ -396,6 +396,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=_positive_int, default=None, help="runs at once (default: CPU count)")
     p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
     p.add_argument("--status", action="store_true", help="print where each run stands; start nothing")
+    p.add_argument(
+        "--kept",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="where bench/figures.py keeps finished curves (docs/curves): a run whose run dir is gone "
+        "and whose finished curve, of the spec's config, is kept there counts as done (a later "
+        "group's init still needs its source's run dir)",
+    )
     p = sub.add_parser("lab", help="start the browser lab (viser server)")
     p.add_argument(
         "--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)"

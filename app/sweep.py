@@ -90,13 +90,7 @@ class RunSpec:
         """
         if not runstate.has_resume(self.run_dir):
             return
-        saved, wanted = runstate.read_config(self.run_dir), self.config()
-        differ = [
-            f"{f.name}: run has {getattr(saved, f.name)!r}, spec {getattr(wanted, f.name)!r}"
-            for f in dataclasses.fields(TrainConfig)
-            if f.name not in ("episodes", "extra", *EXECUTION_FIELDS)
-            and getattr(saved, f.name) != getattr(wanted, f.name)
-        ]
+        differ = config_differences(runstate.read_config(self.run_dir), self.config())
         if differ:
             raise ValueError(
                 f"{self.run_dir} exists with another config ({'; '.join(differ)}): "
@@ -111,6 +105,40 @@ class RunSpec:
         old end, which shifts the seeds of the evaluations after it.
         """
         return rundir.read_progress(self.run_dir).finished(self.episodes)
+
+
+def config_differences(saved: TrainConfig, wanted: TrainConfig) -> list[str]:
+    """What a run's config has that the spec's does not, up to its budget and how it computes."""
+    return [
+        f"{f.name}: run has {getattr(saved, f.name)!r}, spec {getattr(wanted, f.name)!r}"
+        for f in dataclasses.fields(TrainConfig)
+        if f.name not in ("episodes", "extra", *EXECUTION_FIELDS)
+        and getattr(saved, f.name) != getattr(wanted, f.name)
+    ]
+
+
+def kept_curve(run: RunSpec, kept: Path) -> Path:
+    """Where `bench/figures.py` keeps the run's curve: KEPT/<the spec's out dir name>/<run name>."""
+    return kept / run.out.name / run.name
+
+
+def kept_done(run: RunSpec, kept: Path | None) -> bool:
+    """Done by its kept curve: finished at the spec's budget and config, its own dir empty.
+
+    Why: a machine may come back without the gitignored runs/ (session 15's did), and a
+    finished run costs hours to train again when its figure needs only the curve. A run
+    dir that holds anything wins (it may be growing), and a kept curve of another config
+    (a spec edited since, or bf16 where this machine takes fp32) is not this run.
+    """
+    if kept is None or runstate.has_resume(run.run_dir) or rundir.read_progress(run.run_dir).record:
+        return False
+    curve = kept_curve(run, kept)
+    if not rundir.read_progress(curve).finished(run.episodes):
+        return False
+    try:
+        return not config_differences(runstate.read_config(curve), run.config())
+    except ckpt.CheckpointError:  # a damaged kept config.json: train it again
+        return False
 
 
 #: Each axis value's type, and what an error says it must be.
@@ -285,16 +313,21 @@ def load_spec(path: Path, seen: set[Path] | None = None) -> list[list[RunSpec]]:
     return groups
 
 
-def run_status(run: RunSpec) -> dict[str, Any]:
+def run_status(run: RunSpec, kept: Path | None = None) -> dict[str, Any]:
     """Where one run of a sweep stands, read from its files only (nothing starts).
 
     A sweep outlasts a sitting: a session's stop cancels its runs, and a killed one still
     says "running", so "stopped" covers both; rerunning the sweep continues them. "done" is
-    done at this spec's budget: a run finished at a smaller one is "stopped" too.
+    done at this spec's budget: a run finished at a smaller one is "stopped" too. "done
+    (kept)": its run dir is gone, its finished curve is kept (`kept_done`).
     """
     d = run.run_dir
+    if kept_done(run, kept):
+        d = kept_curve(run, kept)
     progress = rundir.read_progress(d)
-    if progress.finished(run.episodes):
+    if d != run.run_dir:
+        state = "done (kept)"
+    elif progress.finished(run.episodes):
         state = "done"
     elif not runstate.has_resume(d) and not progress.record:
         state = "not started"
@@ -312,15 +345,15 @@ def run_status(run: RunSpec) -> dict[str, Any]:
         "of": run.episodes,
         "test_success": lines[-1]["test_success"] if lines else None,
         "pace": rundir.pace(lines, progress.record),  # episodes a second while it trains; None: unmeasured
-        "time_left": "-" if state == "done" else progress.time_left(lines, run.episodes),
+        "time_left": "-" if state.startswith("done") else progress.time_left(lines, run.episodes),
     }
 
 
-def status_lines(groups: list[list[RunSpec]]) -> list[str]:
+def status_lines(groups: list[list[RunSpec]], kept: Path | None = None) -> list[str]:
     """A table of every run's `run_status`, then how many are done, how many episodes remain,
     and roughly how long they take: a sweep that outlasts sittings is planned in hours."""
     runs = [r for g in groups for r in g]
-    rows = [run_status(r) for r in runs]
+    rows = [run_status(r, kept) for r in runs]
     if len({r.out for r in runs}) > 1:  # a queue of specs: name each run with its spec's output dir
         for row, run in zip(rows, runs, strict=True):
             row["run"] = f"{run.out.name}/{row['run']}"
@@ -332,8 +365,8 @@ def status_lines(groups: list[list[RunSpec]]) -> list[str]:
             f"{r['run']:<{width}}  {r['state']:<11}  {r['episodes']:>6,} of {r['of']:>6,}  {test:>9}  "
             f"{r['time_left']}"
         )
-    done = sum(r["state"] == "done" for r in rows)
-    left = sum(max(r["of"] - r["episodes"], 0) for r in rows if r["state"] != "done")
+    done = sum(r["state"].startswith("done") for r in rows)
+    left = sum(max(r["of"] - r["episodes"], 0) for r in rows if not r["state"].startswith("done"))
     out.append(f"{done} of {len(rows)} runs done; {left:,} episodes to go{sweep_eta(rows, left)}")
     return out
 
@@ -361,9 +394,11 @@ def sweep_eta(rows: list[dict[str, Any]], left: int) -> str:
     return f", about {rundir.duration(seconds)} at {how} ({60 * rate:.0f} episodes/min)"
 
 
-def _run_local(run: RunSpec, shared: bool = False) -> dict[str, Any]:
+def _run_local(run: RunSpec, shared: bool = False, kept: Path | None = None) -> dict[str, Any]:
     if run.done():
         return {"run": run.name, "status": "done (skipped)"}
+    if kept_done(run, kept):
+        return {"run": run.name, "status": f"done (skipped: curve kept in {kept_curve(run, kept)})"}
     run.run_dir.parent.mkdir(parents=True, exist_ok=True)
     with open(run.run_dir.parent / f"{run.name}.log", "ab") as log:
         env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE"}
@@ -387,7 +422,9 @@ def run_sweep(
     backend: str = "local",
     workers: int | None = None,
     address: str | None = None,
+    kept: Path | None = None,
 ) -> list[dict[str, Any]]:
+    """Every run of `groups`; `kept`: where finished curves are kept (`kept_done`), or None."""
     workers = workers or max(1, (os.cpu_count() or 1))
     results: list[dict[str, Any]] = []
     # More than one run at a time (Ray may put several on one node): none takes the actor thread.
@@ -396,7 +433,7 @@ def run_sweep(
         # A worker that finishes goes on to the next group's runs, so groups of 3 seeds on 2
         # workers leave no core idle; only a group that starts from a checkpoint (`init`,
         # perhaps an earlier group's run) waits for every run before it.
-        run = functools.partial(_run_local, shared=shared)
+        run = functools.partial(_run_local, shared=shared, kept=kept)
         with ThreadPoolExecutor(workers) as pool:
             try:
                 pending: list[Future] = []
@@ -423,7 +460,7 @@ def run_sweep(
         )
         remote = ray.remote(num_cpus=1)(_run_local)
         for runs in groups:
-            for r in ray.get([remote.remote(r, shared=shared) for r in runs]):
+            for r in ray.get([remote.remote(r, shared=shared, kept=kept) for r in runs]):
                 print(json.dumps(r), flush=True)
                 results.append(r)
         return results

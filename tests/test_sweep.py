@@ -425,3 +425,34 @@ def test_a_label_names_the_precision_only_where_runs_of_one_configuration_differ
         "push OBJGRIP-fa [amp=bf16]": 1,
         "push OBJGRIP-fa [amp=none]": 2,
     }
+
+
+def test_a_run_whose_dir_is_gone_but_whose_finished_curve_is_kept_is_not_trained_again(tmp_path, monkeypatch):
+    out = tmp_path / "panel"
+    ((first, second),) = load_spec(write_spec(tmp_path, out))
+    kept = tmp_path / "curves"
+
+    def keep(run, **changes):  # what bench/figures.py leaves: config, curve, progress
+        d = app.sweep.kept_curve(run, kept)
+        d.mkdir(parents=True)
+        (d / rundir.CONFIG).write_text(json.dumps({**run.config().to_json(), **changes}))
+        (d / rundir.METRICS).write_text(json.dumps({"episodes": 4, "test_success": 1.0}) + "\n")
+        (d / rundir.PROGRESS).write_text(json.dumps({"status": "done", "episodes": 4, "total_episodes": 4}))
+
+    keep(first)
+    keep(second, gamma=0.9)  # another config (a spec edited since): not this run
+    assert app.sweep.kept_done(first, kept) and not app.sweep.kept_done(second, kept)
+    assert not app.sweep.kept_done(first, None)  # only when asked
+    lines = app.sweep.status_lines([[first, second]], kept)
+    assert "done (kept)" in lines[1] and "not started" in lines[2]
+    assert lines[-1].startswith("1 of 2 runs done; 4 episodes to go")
+
+    launched = []
+    monkeypatch.setattr(app.sweep.subprocess, "call", lambda cmd, **kw: launched.append(cmd) or 0)
+    results = run_sweep([[first, second]], "local", workers=1, kept=kept)
+    assert results[0]["status"].startswith("done (skipped: curve kept in")
+    assert len(launched) == 1 and str(second.run_dir) in launched[0]
+
+    first.run_dir.mkdir(parents=True)  # a run dir that holds anything wins: it may be growing
+    (first.run_dir / rundir.PROGRESS).write_text(json.dumps({"status": "running", "episodes": 2}))
+    assert not app.sweep.kept_done(first, kept)
