@@ -213,7 +213,7 @@ def paper(env: str = "push", **overrides: Any) -> TrainConfig:
 #: 0.70-0.74 of its own beside a busy core (`bench/contention.py`, RESULTS "Threads under
 #: contention"). Lab jobs and shared sweeps turn the actor thread off.
 #: amp: bf16 where the device multiplies it in hardware (2.6-3.0x the plain fp32 update on an
-#: AMX CPU), fp32 elsewhere (emulated bf16 is ~40x slower): `agent.precision.native_bf16`.
+#: AMX CPU), fp32 elsewhere (emulated bf16 is 37x slower): `agent.precision.native_bf16`.
 CPU_CHANGES: dict[str, Any] = dict(
     preset="cpu",
     n_envs=8,
@@ -233,10 +233,12 @@ def cpu(env: str = "push", **overrides: Any) -> TrainConfig:
     The precision is the one field that depends on the machine; a run records the one it
     took in config.json, and `--resume` keeps it wherever the run goes on.
     """
-    from agent.precision import native_bf16
+    if "amp" not in overrides:
+        from agent.precision import native_bf16
 
-    amp = "bf16" if native_bf16(overrides.get("device", "cpu")) else "none"
-    return paper(env, **{**CPU_CHANGES, "amp": amp, **overrides})
+        device = overrides.get("device", "cpu")
+        overrides["amp"] = "bf16" if isinstance(device, str) and native_bf16(device) else "none"
+    return paper(env, **{**CPU_CHANGES, **overrides})
 
 
 def preset(name: str, env: str, **overrides: Any) -> TrainConfig:

@@ -14,18 +14,27 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+#: What a run in bf16 on a device without bf16 units is told (`protoge train`, sweeps).
+EMULATED = (
+    "this device has no bf16 units (AMX, AVX512-BF16; on a GPU, compute capability 8), so it "
+    "emulates bf16: the update runs ~37x slower than in fp32 (bench/learner.py on an AVX2 CPU)"
+)
+
 
 def native_bf16(device: str = "cpu") -> bool:
     """Whether `device` multiplies bf16 in hardware, so that bf16 pays: on a CPU, AMX tiles or
-    AVX512-BF16; on a GPU, what torch.cuda says.
+    AVX512-BF16; on a GPU, compute capability 8 (Ampere) or later.
 
     Why ask: where the CPU has neither (AVX2 only, e.g. an AMD EPYC Zen 3), oneDNN emulates
-    bf16 and a learner update runs ~40x slower than in fp32 (`bench/learner.py`, 2026-12-18:
-    0.3 against 12.7 gradient steps/s at the paper's size), where on an AMX CPU it was 2.6x
+    bf16 and a learner update runs 37x slower than in fp32 (`bench/learner.py`, 2026-12-18:
+    0.34 against 12.7 gradient steps/s at the paper's size), where on an AMX CPU it was 2.6x
     faster. The `cpu` preset takes bf16 only where this holds.
     """
     if device.startswith("cuda"):
-        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+        if not torch.cuda.is_available():
+            return False
+        index = int(device.partition(":")[2] or torch.cuda.current_device())
+        return torch.cuda.get_device_capability(index)[0] >= 8  # torch's own check counts emulation
     probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")  # torch.cpu's own checks
     return any(getattr(torch.cpu, name, lambda: False)() for name in probes)
 

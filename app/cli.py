@@ -112,7 +112,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from agent.precision import native_bf16
+    from agent.precision import EMULATED, native_bf16
     from agent.rundir import run_name
     from agent.runstate import check_fresh, holds_run, read_config
     from agent.train import Cancelled, Trainer
@@ -173,12 +173,9 @@ def _train(args: argparse.Namespace) -> int:
             f"trains {whole} episodes: whole batches of its {cfg.n_envs} envs ({cfg.episodes} asked)",
             file=sys.stderr,
         )
-    if cfg.amp == "bf16" and not native_bf16(cfg.device):
-        print(
-            f"note: this run computes in bf16, which {cfg.device} emulates (no AMX or AVX512-BF16): "
-            "expect it ~40x slower than --amp none",
-            file=sys.stderr,
-        )
+    if cfg.amp == "bf16" and trainer.episodes < cfg.episodes and not native_bf16(cfg.device):
+        fix = "a run resumed keeps its precision" if args.resume else "--amp none trains in fp32"
+        print(f"note: this run computes in bf16; {EMULATED} ({fix})", file=sys.stderr)
     bar = None
     if not args.no_progress:
         from tqdm import tqdm

@@ -25,6 +25,7 @@ import itertools
 import json
 import os
 import subprocess
+import sys
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +34,7 @@ from typing import Any
 from agent import checkpoint as ckpt
 from agent import rundir, runstate
 from agent.config import EXECUTION_FIELDS, TrainConfig, type_need
+from agent.precision import EMULATED, native_bf16
 from app.paths import REPO
 from app.train_process import resume_command, train_command, train_config
 
@@ -90,12 +92,19 @@ class RunSpec:
         """
         if not runstate.has_resume(self.run_dir):
             return
-        differ = config_differences(runstate.read_config(self.run_dir), self.config())
+        differ = config_differences(runstate.read_config(self.run_dir), self.config(), self.precision_free)
         if differ:
             raise ValueError(
                 f"{self.run_dir} exists with another config ({'; '.join(differ)}): "
                 "move it away, or give the spec another out"
             )
+
+    @property
+    def precision_free(self) -> bool:
+        """Whether a run of either precision is this one: the spec leaves it to the `cpu`
+        preset, which picks it by the machine (`agent.precision.native_bf16`), so a run
+        begun in bf16 on an AMX CPU goes on in bf16 on any other, as `--resume` keeps it."""
+        return "amp" not in self.overrides
 
     def done(self) -> bool:
         """Finished at this spec's budget: a run done at fewer episodes goes on by `--resume`.
@@ -107,13 +116,14 @@ class RunSpec:
         return rundir.read_progress(self.run_dir).finished(self.episodes)
 
 
-def config_differences(saved: TrainConfig, wanted: TrainConfig) -> list[str]:
-    """What a run's config has that the spec's does not, up to its budget and how it computes."""
+def config_differences(saved: TrainConfig, wanted: TrainConfig, precision_free: bool = False) -> list[str]:
+    """What a run's config has that the spec's does not, up to its budget and how it computes
+    (and its precision, when the spec leaves that to the machine: `RunSpec.precision_free`)."""
+    skip = ("episodes", "extra", *EXECUTION_FIELDS, *(("amp",) if precision_free else ()))
     return [
         f"{f.name}: run has {getattr(saved, f.name)!r}, spec {getattr(wanted, f.name)!r}"
         for f in dataclasses.fields(TrainConfig)
-        if f.name not in ("episodes", "extra", *EXECUTION_FIELDS)
-        and getattr(saved, f.name) != getattr(wanted, f.name)
+        if f.name not in skip and getattr(saved, f.name) != getattr(wanted, f.name)
     ]
 
 
@@ -128,7 +138,7 @@ def kept_done(run: RunSpec, kept: Path | None) -> bool:
     Why: a machine may come back without the gitignored runs/ (session 15's did), and a
     finished run costs hours to train again when its figure needs only the curve. A run
     dir that holds anything wins (it may be growing), and a kept curve of another config
-    (a spec edited since, or bf16 where this machine takes fp32) is not this run.
+    (a spec edited since) is not this run.
     """
     if kept is None or runstate.has_resume(run.run_dir) or rundir.read_progress(run.run_dir).record:
         return False
@@ -136,7 +146,7 @@ def kept_done(run: RunSpec, kept: Path | None) -> bool:
     if not rundir.read_progress(curve).finished(run.episodes):
         return False
     try:
-        return not config_differences(runstate.read_config(curve), run.config())
+        return not config_differences(runstate.read_config(curve), run.config(), run.precision_free)
     except ckpt.CheckpointError:  # a damaged kept config.json: train it again
         return False
 
@@ -399,6 +409,10 @@ def _run_local(run: RunSpec, shared: bool = False, kept: Path | None = None) -> 
         return {"run": run.name, "status": "done (skipped)"}
     if kept_done(run, kept):
         return {"run": run.name, "status": f"done (skipped: curve kept in {kept_curve(run, kept)})"}
+    if runstate.has_resume(run.run_dir):
+        saved = runstate.read_config(run.run_dir)
+        if saved.amp == "bf16" and not native_bf16(saved.device):
+            print(f"note: {run.name} goes on in bf16 as it began; {EMULATED}", file=sys.stderr, flush=True)
     run.run_dir.parent.mkdir(parents=True, exist_ok=True)
     with open(run.run_dir.parent / f"{run.name}.log", "ab") as log:
         env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE"}

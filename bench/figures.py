@@ -28,6 +28,7 @@ loss draws the same panels, plus whatever has finished since.
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -36,6 +37,7 @@ sys.path.insert(0, str(ROOT))
 
 from agent import rundir  # noqa: E402
 from agent.checkpoint import atomic_write_bytes  # noqa: E402
+from agent.config import EXECUTION_FIELDS  # noqa: E402
 from app.plot import expand_runs, plot  # noqa: E402
 from bench.results import write_block  # noqa: E402
 
@@ -142,15 +144,48 @@ CURVES = ROOT / "docs" / "curves"
 CURVE_FILES = (rundir.CONFIG, rundir.METRICS, rundir.PROGRESS)
 
 
-def keep_curve(run: Path, dest: Path) -> None:
-    """Copy a finished run's curve files into `dest`, each atomically and progress.json last,
-    so a kept curve reads as finished only once its other files are in. All are read before
-    any is written, through the run-dir reader, which takes regular files only: a run dir is
-    anyone's, and docs/ is committed."""
+#: Config fields a kept curve may differ in from the run that replaces it: a grown run has a
+#: larger budget, and a resumed one may have computed on other threads.
+REPLACEABLE = ("episodes", *EXECUTION_FIELDS)
+
+
+def _json_object(data: bytes, name: str) -> dict:
+    try:
+        value = json.loads(data)
+    except (ValueError, UnicodeDecodeError, RecursionError):
+        raise rundir.UnreadableFile(f"{name}: not JSON") from None
+    if not isinstance(value, dict):
+        raise rundir.UnreadableFile(f"{name}: a JSON {type(value).__name__}, not an object")
+    return value
+
+
+def keep_curve(run: Path, dest: Path) -> str:
+    """Keep a finished run's curve in `dest`: "kept", "same" (already kept), "unfinished", or
+    "another config" (a kept curve of another configuration under this name stays).
+
+    All files are read before any is written, through the run-dir reader (regular files
+    only: a run dir is anyone's, and docs/ is committed), and "finished" is judged on the
+    progress.json read here, since a sweep may resume the run at any moment. A kept curve is
+    replaced only by its own run grown further: its old progress.json goes first and the new
+    one comes last, so a crash between never leaves a curve that reads finished with another
+    run's files.
+    """
     files = {name: rundir.read_regular(run / name, rundir.MAX_METRICS_BYTES) for name in CURVE_FILES}
-    for name, data in files.items():
-        if not (dest / name).is_file() or (dest / name).read_bytes() != data:
-            atomic_write_bytes(dest / name, data)
+    if not rundir.Progress(_json_object(files[rundir.PROGRESS], rundir.PROGRESS)).finished():
+        return "unfinished"
+    if all((dest / name).is_file() and (dest / name).read_bytes() == data for name, data in files.items()):
+        return "same"
+    if (dest / rundir.CONFIG).is_file():
+        old = _json_object((dest / rundir.CONFIG).read_bytes(), rundir.CONFIG)
+        new = _json_object(files[rundir.CONFIG], rundir.CONFIG)
+        if {k: v for k, v in old.items() if k not in REPLACEABLE} != {
+            k: v for k, v in new.items() if k not in REPLACEABLE
+        }:
+            return "another config"
+    (dest / rundir.PROGRESS).unlink(missing_ok=True)
+    for name, data in files.items():  # progress.json last
+        atomic_write_bytes(dest / name, data)
+    return "kept"
 
 
 def kept_runs(
@@ -158,19 +193,32 @@ def kept_runs(
 ) -> tuple[list[Path], list[Path]]:
     """(the kept curves of a panel's runs, its unfinished runs that have none yet).
 
-    Every finished run under `sources` (sweep output dirs relative to `root`) is kept
-    first; a run being trained again under a name that already has a kept curve (a rerun
-    after a lost machine) stays drawn from its kept curve until the rerun finishes.
+    Every finished run under `sources` (sweep output dirs relative to `root`, kept under
+    their last name, as `protoge sweep --kept` looks for them) is kept first; a run being
+    trained again under a name that already has a kept curve (a rerun after a lost machine)
+    stays drawn from its kept curve until the rerun finishes.
     """
     unfinished = []
-    for source in sources:
+    for source in dict.fromkeys(sources):
         for run in expand_runs([root / source]):
-            if growth(run)[0]:
-                keep_curve(run, curves / Path(source).name / run.name)
-            elif not (curves / Path(source).name / run.name / rundir.CONFIG).is_file():
+            dest = curves / Path(source).name / run.name
+            outcome = keep_curve(run, dest)
+            if outcome == "another config":
+                print(f"warning: {run} is not the run kept in {dest} (another config); the kept one stays")
+            elif outcome == "unfinished" and not (dest / rundir.CONFIG).is_file():
                 unfinished.append(run)
-    kept = expand_runs([curves / Path(s).name for s in sources])
+    kept = expand_runs(list(dict.fromkeys(curves / Path(s).name for s in sources)))
     return [d for d in kept if growth(d)[0]], unfinished
+
+
+def precisions(runs: list[Path]) -> str:
+    """The precisions the runs computed in ("fp32", "bf16 and fp32"): a figure's labels name
+    one only where runs of a configuration differ in it, and the `cpu` preset's depends on
+    the machine (bf16 where the CPU has bf16 units)."""
+    names = {
+        "bf16" if rundir.read_json_object(d / rundir.CONFIG).get("amp") == "bf16" else "fp32" for d in runs
+    }
+    return " and ".join(sorted(names))
 
 
 def block(runs: tuple[str, ...], png: str, title: str, spec: str) -> list[str] | None:
@@ -182,6 +230,7 @@ def block(runs: tuple[str, ...], png: str, title: str, spec: str) -> list[str] |
         f"![{title}]({Path(png).name})",
         "",
         f"Runs: `protoge sweep {spec} --workers 2`; plot and table: `python bench/figures.py`.",
+        f"The runs computed in {precisions(finished)}.",
         "Episodes until the 24-episode coarse test success first reached 0.5 / 0.9, per seed",
         "('-': not within the episodes run).",
         "",

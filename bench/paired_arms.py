@@ -122,6 +122,10 @@ def main() -> None:
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
     label_a, label_b = run_label(config_a), run_label(config_b)
+    if config_a.get("amp") != config_b.get("amp"):  # as a figure names them: a bf16 arm against fp32
+        label_a, label_b = (
+            f"{label} [amp={c.get('amp', 'none')}]" for label, c in ((label_a, config_a), (label_b, config_b))
+        )
     rows, diffs, late_diffs, a_only, b_only = [], [], [], 0, 0
     for i, s in enumerate(sorted(a)):
         first = args.seed + i * args.episodes  # this pair's own episodes, the same for A and B

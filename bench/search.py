@@ -173,7 +173,8 @@ def study(storage_path: Path, budget: dict[str, Any] | None, sampler_seed: int =
     # Seeded per call, so a continued search draws new points rather than the last call's.
     s.sampler = optuna.samplers.TPESampler(seed=sampler_seed + len(s.trials), n_startup_trials=6)
     if budget is not None:
-        made = {k: s.user_attrs.get(k) for k in budget}
+        # Studies made before the precision joined the budget (sessions 8-9) were all bf16.
+        made = {k: s.user_attrs.get(k, "bf16" if k == "amp" else None) for k in budget}
         if not s.user_attrs:
             for k, v in budget.items():
                 s.set_user_attr(k, v)

@@ -70,3 +70,19 @@ def test_a_linked_file_in_a_finished_run_is_refused_not_copied_into_docs(tmp_pat
     with pytest.raises(UnreadableFile, match="symbolic link"):
         kept_runs(("runs/panel",), curves=tmp_path / "curves", root=tmp_path)
     assert not (tmp_path / "curves" / "panel" / run.name).exists()  # nothing half kept
+
+
+def test_a_finished_run_of_another_config_under_a_kept_name_leaves_the_kept_curve_alone(tmp_path, capsys):
+    make_run(tmp_path, "push-objgrip-future-s0", "done", 400)
+    curves = tmp_path / "curves"
+    kept, _ = kept_runs(("runs/panel",), curves=curves, root=tmp_path)
+    before = {name: (kept[0] / name).read_bytes() for name in CURVE_FILES}
+
+    shutil.rmtree(tmp_path / "runs")
+    other = make_run(tmp_path, "push-objgrip-future-s0", "done", 400)
+    (other / "config.json").write_text(
+        json.dumps({"env": "push", "goal": "objgrip", "relabel": "future", "amp": "bf16"})
+    )
+    assert kept_runs(("runs/panel",), curves=curves, root=tmp_path) == (kept, [])
+    assert {name: (kept[0] / name).read_bytes() for name in CURVE_FILES} == before
+    assert "another config" in capsys.readouterr().out

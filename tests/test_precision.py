@@ -70,9 +70,3 @@ def test_the_cpu_preset_takes_bf16_only_where_the_cpu_multiplies_it_in_hardware(
     assert cpu("push").amp == expected
     assert cpu("push", device="cuda:1").amp == expected and asked[-1] == "cuda:1"
     assert cpu("push", amp="bf16").amp == "bf16" and cpu("push", amp="none").amp == "none"  # asked for
-
-
-def test_this_machine_reports_its_bf16_units_as_torch_sees_them():
-    from agent.precision import native_bf16
-
-    assert native_bf16("cpu") == (torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())

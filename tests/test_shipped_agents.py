@@ -3,10 +3,10 @@
 import json
 
 import pytest
+import torch
 
 from agent.evaluate import evaluate_policy
 from agent.policy import load_policy
-from agent.precision import native_bf16
 from tests.conftest import REPO
 
 SHIPPED = sorted(p for p in (REPO / "checkpoints").iterdir() if p.is_dir() and not p.name.startswith("."))
@@ -24,10 +24,10 @@ def test_shipped_agent_reproduces_its_eval(directory):
     assert policy.env == env == recorded["env"]
     assert rest.startswith(policy.space.name + "-")  # <env>-<space>-<relabel>
     result = evaluate_policy(policy, episodes=recorded["episodes"], seed=recorded["seed"])
-    if policy.amp == "bf16" and not native_bf16():
-        # Every shipped eval.json was measured on a CPU with bf16 units (AMX). Where bf16 is
-        # emulated its matmuls round differently, and a chaotic task flips the odd episode
-        # (Slide: 171 of 200 here against 170 there): the same agent, to 1 % of episodes.
+    if policy.amp == "bf16" and not torch.cpu._is_amx_tile_supported():
+        # Every shipped eval.json was measured with oneDNN's AMX bf16 kernels. Other kernels
+        # (emulated bf16 on an AVX2 CPU) round differently, and a chaotic task flips the odd
+        # episode (Slide: 171 of 200 on an AMD EPYC against 170): the same agent, to 1 %.
         assert abs(result["success_rate"] - recorded["success_rate"]) <= 0.01 + 1e-9, result
     else:
         assert result["success_rate"] == recorded["success_rate"], result

@@ -258,7 +258,7 @@ def test_a_free_worker_takes_the_next_groups_run_but_a_transfer_waits(monkeypatc
 
     events, c_started = [], threading.Event()
 
-    def fake(run, shared=False):
+    def fake(run, shared=False, kept=None):
         events.append(("start", run.name))
         if run.name == "a":  # still running when the second group's run starts
             assert c_started.wait(30), "the second group waited for the first"
@@ -282,7 +282,7 @@ def test_a_failed_launch_starts_no_further_runs(monkeypatch):
 
     started = []
 
-    def fake(run, shared=False):
+    def fake(run, shared=False, kept=None):
         started.append(run.name)
         if run.name == "a":
             raise OSError("cannot start a trainer")
@@ -456,3 +456,23 @@ def test_a_run_whose_dir_is_gone_but_whose_finished_curve_is_kept_is_not_trained
     first.run_dir.mkdir(parents=True)  # a run dir that holds anything wins: it may be growing
     (first.run_dir / rundir.PROGRESS).write_text(json.dumps({"status": "running", "episodes": 2}))
     assert not app.sweep.kept_done(first, kept)
+
+
+def test_a_run_begun_in_bf16_elsewhere_goes_on_here_unless_the_spec_names_a_precision(tmp_path, monkeypatch):
+    import agent.precision
+
+    monkeypatch.setattr(agent.precision, "native_bf16", lambda device="cpu": False)  # this box: fp32
+    out = tmp_path / "moved"
+    ((run,),) = load_spec(write_spec(tmp_path, out, seeds=(0,)))
+    assert run.config().amp == "none"
+    run.run_dir.mkdir(parents=True)  # as an AMX machine left it: bf16, with its resume state
+    (run.run_dir / rundir.CONFIG).write_text(json.dumps({**run.config().to_json(), "amp": "bf16"}))
+    (run.run_dir / rundir.RESUME).mkdir()
+    ((again,),) = load_spec(write_spec(tmp_path, out, seeds=(0,)))  # checked: no refusal
+    assert again.precision_free
+
+    spec = json.loads(write_spec(tmp_path, out, seeds=(0,)).read_text())
+    spec["groups"][0]["overrides"]["amp"] = "none"  # asked for by name: the run is not that
+    (tmp_path / "named.json").write_text(json.dumps(spec))
+    with pytest.raises(ValueError, match=r"amp: run has 'bf16', spec 'none'"):
+        load_spec(tmp_path / "named.json")
