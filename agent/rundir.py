@@ -97,12 +97,17 @@ def read_json_object(path: Path) -> dict[str, Any]:
         data = read_regular(path, MAX_JSON_BYTES)
     except FileNotFoundError:
         return {}
+    return json_object(data, path.name)
+
+
+def json_object(data: bytes, name: str) -> dict[str, Any]:
+    """The JSON object in `data` (file `name`, for the error), or UnreadableFile."""
     try:
         value = json.loads(data)
     except (ValueError, UnicodeDecodeError, RecursionError):
-        raise UnreadableFile(f"{path.name}: not JSON (being written, or damaged)") from None
+        raise UnreadableFile(f"{name}: not JSON (being written, or damaged)") from None
     if not isinstance(value, dict):
-        raise UnreadableFile(f"{path.name}: a JSON {type(value).__name__}, not an object")
+        raise UnreadableFile(f"{name}: a JSON {type(value).__name__}, not an object")
     return value
 
 

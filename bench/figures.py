@@ -28,7 +28,6 @@ loss draws the same panels, plus whatever has finished since.
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
@@ -149,16 +148,6 @@ CURVE_FILES = (rundir.CONFIG, rundir.METRICS, rundir.PROGRESS)
 REPLACEABLE = ("episodes", *EXECUTION_FIELDS)
 
 
-def _json_object(data: bytes, name: str) -> dict:
-    try:
-        value = json.loads(data)
-    except (ValueError, UnicodeDecodeError, RecursionError):
-        raise rundir.UnreadableFile(f"{name}: not JSON") from None
-    if not isinstance(value, dict):
-        raise rundir.UnreadableFile(f"{name}: a JSON {type(value).__name__}, not an object")
-    return value
-
-
 def keep_curve(run: Path, dest: Path) -> str:
     """Keep a finished run's curve in `dest`: "kept", "same" (already kept), "unfinished", or
     "another config" (a kept curve of another configuration under this name stays).
@@ -171,13 +160,13 @@ def keep_curve(run: Path, dest: Path) -> str:
     run's files.
     """
     files = {name: rundir.read_regular(run / name, rundir.MAX_METRICS_BYTES) for name in CURVE_FILES}
-    if not rundir.Progress(_json_object(files[rundir.PROGRESS], rundir.PROGRESS)).finished():
+    if not rundir.Progress(rundir.json_object(files[rundir.PROGRESS], rundir.PROGRESS)).finished():
         return "unfinished"
     if all((dest / name).is_file() and (dest / name).read_bytes() == data for name, data in files.items()):
         return "same"
     if (dest / rundir.CONFIG).is_file():
-        old = _json_object((dest / rundir.CONFIG).read_bytes(), rundir.CONFIG)
-        new = _json_object(files[rundir.CONFIG], rundir.CONFIG)
+        old = rundir.json_object((dest / rundir.CONFIG).read_bytes(), rundir.CONFIG)
+        new = rundir.json_object(files[rundir.CONFIG], rundir.CONFIG)
         if {k: v for k, v in old.items() if k not in REPLACEABLE} != {
             k: v for k, v in new.items() if k not in REPLACEABLE
         }:
@@ -216,7 +205,8 @@ def precisions(runs: list[Path]) -> str:
     one only where runs of a configuration differ in it, and the `cpu` preset's depends on
     the machine (bf16 where the CPU has bf16 units)."""
     names = {
-        "bf16" if rundir.read_json_object(d / rundir.CONFIG).get("amp") == "bf16" else "fp32" for d in runs
+        "bf16" if rundir.readrundir.json_object(d / rundir.CONFIG).get("amp") == "bf16" else "fp32"
+        for d in runs
     }
     return " and ".join(sorted(names))
 
