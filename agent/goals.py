@@ -234,6 +234,13 @@ def space_names(env: str) -> tuple[str, ...]:
     return ("obj", "objgrip", "all", "obj-<eps>")
 
 
+def default_goal(env: str) -> str:
+    """The space a run of `env` trains in unless told: OBJGRIP, the paper's Protoge, where the
+    env has it; else its one space (Reach: the gripper's own goal)."""
+    names = space_names(env)
+    return "objgrip" if "objgrip" in names else names[0]
+
+
 def _check_env(env: str) -> None:
     if env not in ENVS:
         raise ValueError(f"unknown env {env!r}; valid envs: {', '.join(ENVS)}")

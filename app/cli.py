@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import os
 import signal
 import sys
 from collections.abc import Callable, Iterator
@@ -13,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.config import EXECUTION_FIELDS, PRESETS, RELABEL_STRATEGIES, TrainConfig, preset
-from agent.goals import ENVS
+from agent.goals import ENVS, default_goal
 
 #: What a new run is when its flag is left out.
 NEW_RUN: dict[str, Any] = {
@@ -74,6 +75,13 @@ def _port(text: str) -> int:
     return _whole(text, 0, 65535)
 
 
+def _existing_dir(text: str) -> Path:
+    """A mistyped --kept would quietly retrain every finished run: refuse a path that is no directory."""
+    if not Path(text).is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is not a directory")
+    return Path(text)
+
+
 def field_type(f: dataclasses.Field) -> Callable[[str], Any]:
     """How a command-line string becomes a value of the TrainConfig field `f`."""
     kind = type(f.default) if f.default is not dataclasses.MISSING else str
@@ -87,7 +95,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--goal",
         default=None,
-        help=f"training goal space (obj, objgrip, all, obj-0.03, grip; default {NEW_RUN['goal']})",
+        help=f"training goal space (obj, objgrip, all, obj-0.03, grip; default {NEW_RUN['goal']} "
+        "where the env has it, else its one space: reach trains in grip)",
     )
     p.add_argument(
         "--relabel", default=None, choices=RELABEL_STRATEGIES, help=f"default {NEW_RUN['relabel']}"
@@ -135,6 +144,8 @@ def _train(args: argparse.Namespace) -> int:
             overrides["episodes"] = args.episodes
         extra = {"init": str(args.init)} if args.init else {}
         named = {k: v if getattr(args, k) is None else getattr(args, k) for k, v in NEW_RUN.items()}
+        if args.goal is None and named["env"] in ENVS:
+            named["goal"] = default_goal(named["env"])
         cfg = preset(
             named["preset"],
             named["env"],
@@ -145,6 +156,8 @@ def _train(args: argparse.Namespace) -> int:
             **overrides,
         )
         run_dir = args.out or Path("runs") / run_name(cfg.env, cfg.goal, cfg.relabel, cfg.seed)
+        if run_dir.exists() and not run_dir.is_dir():
+            raise ValueError(f"{run_dir}: a file, not a run directory (--out names one)")
         if holds_run(run_dir):
             print(
                 f"error: {run_dir} already holds a run; use --resume {run_dir} or another --out",
@@ -152,6 +165,12 @@ def _train(args: argparse.Namespace) -> int:
             )
             return 2
         check_fresh(run_dir)  # a fresh start overwrites config.json and metrics.jsonl
+        if named["preset"] == "cpu" and "amp" not in overrides and cfg.amp == "none":
+            print(
+                f"note: the cpu preset trains in fp32 on {cfg.device}: it has no bf16 units "
+                "(the shipped agents are bf16, trained on a CPU with AMX)",
+                file=sys.stderr,
+            )
     trainer = Trainer(cfg, run_dir, init=args.init if args.resume is None else None)
     if args.resume is not None:
         trainer.load_resume()
@@ -200,20 +219,25 @@ def _train(args: argparse.Namespace) -> int:
                 )
 
     def cancel(signum: int, frame: object) -> None:
-        # Only a flag: the loop saves at the end of the batch of episodes under way, then
-        # stops (nothing printed here: a handler may run inside a write to stderr).
+        # A flag: the loop saves at the end of the batch of episodes under way, then stops.
+        # The note goes by os.write: a handler may run inside a print to sys.stderr, and
+        # the buffered stream refuses to be re-entered.
         if trainer.stop_requested:  # asked twice: stop now, from the last save
             raise Cancelled(f"signal {signum}")
         trainer.stop_requested = True
+        os.write(2, b"\nstopping after this batch of episodes, saved for --resume ")
+        os.write(2, b"(again: stop at once, from the last save)\n")
 
-    previous = signal.signal(signal.SIGTERM, cancel)  # the lab's Cancel: progress.json says "cancelled"
+    # The lab's Cancel, a sweep's stop, Ctrl-C in a terminal: progress.json says "cancelled".
+    previous = {sig: signal.signal(sig, cancel) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
         last = trainer.run(progress)
     except Cancelled as e:
         print(f"cancelled, {e}: {run_dir} (continue it with --resume {run_dir})", file=sys.stderr)
         return 143
     finally:
-        signal.signal(signal.SIGTERM, previous)  # a SIGTERM after the run just ends the process
+        for sig, handler in previous.items():  # a signal after the run just ends the process
+            signal.signal(sig, handler)
         if bar is not None:
             bar.close()
     print(json.dumps({"run_dir": str(run_dir), **last}))
@@ -303,13 +327,13 @@ def _sweep(args: argparse.Namespace) -> int:
         return 0
     n = sum(len(g) for g in groups)
     names = " ".join(str(s) for s in args.spec)
-    print(f"sweep {names}: {n} runs in {len(groups)} group(s), backend {args.backend}", file=sys.stderr)
+    runs, in_groups = f"{n} run{'s' * (n != 1)}", f"{len(groups)} group{'s' * (len(groups) != 1)}"
+    print(f"sweep {names}: {runs} in {in_groups}, backend {args.backend}", file=sys.stderr)
     results = run_sweep(groups, args.backend, args.workers, args.address, args.kept)
     return 0 if all(r["status"].startswith("done") for r in results) else 1
 
 
 def _lab(args: argparse.Namespace) -> int:
-    import os
     import time
 
     from app.access import LOOPBACK_HOSTS, TOKEN_ENV
@@ -395,7 +419,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--status", action="store_true", help="print where each run stands; start nothing")
     p.add_argument(
         "--kept",
-        type=Path,
+        type=_existing_dir,
         default=None,
         metavar="DIR",
         help="where bench/figures.py keeps finished curves (docs/curves): a run whose run dir is gone "

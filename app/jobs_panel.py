@@ -19,7 +19,7 @@ import viser.uplot as uplot
 from agent import rundir
 from agent.checkpoint import CheckpointError
 from agent.config import PRESETS, RELABEL_STRATEGIES
-from agent.goals import ENVS, space_names
+from agent.goals import ENVS, default_goal, space_names
 from app.jobs import MAX_EPISODES, TRANSFER_ENVS, Agents, JobInfo, JobManager, JobSpec
 from app.markdown import code_block, escape
 from app.train_process import train_config
@@ -136,9 +136,9 @@ class JobsPanel:
         self._tab_message(text)
 
     def _env_changed(self) -> None:
-        names = goal_options(choice(self.env.value, "Job env", ENVS))
-        self.goal.options = names
-        self.goal.value = "objgrip" if "objgrip" in names else names[0]
+        env = choice(self.env.value, "Job env", ENVS)
+        self.goal.options = goal_options(env)
+        self.goal.value = default_goal(env)
         self._refresh_sources()
 
     def _kind_changed(self) -> None:

@@ -232,6 +232,11 @@ CASES = {
         None,
         "--init applies only to a new run",
     ),
+    "train-out-is-a-file": (
+        lambda t: (t / "afile").write_text("x") and ["train", "--episodes", "1", "--out", str(t / "afile")],
+        "afile",
+        "a file, not a run directory (--out names one)",
+    ),
 }
 
 
@@ -288,6 +293,7 @@ def test_bad_input_gives_one_error_line_and_exit_2(case, tmp_path, capsys):
         (["ship", "x", "--seed", "-2"], "--seed: must be at least 0, got -2"),
         (["train", "--seed", "-1"], "--seed: must be at least 0, got -1"),
         (["sweep", "x.json", "--workers", "0"], "--workers: must be at least 1, got 0"),
+        (["sweep", "x.json", "--kept", "docs/curvs"], "--kept: 'docs/curvs' is not a directory"),
         (["lab", "--port", "99999"], "--port: must be in [0, 65535], got 99999"),
         (
             ["lab", "--prot", "8000"],

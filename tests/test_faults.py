@@ -7,6 +7,7 @@ import subprocess
 import time
 
 import numpy as np
+import pytest
 
 from agent.checkpoint import read_tensor_dir, resolve_checkpoint
 from agent.policy import load_policy
@@ -63,9 +64,11 @@ def test_kill_9_at_random_moments(tmp_path):
     assert not [p for p in os.listdir(run) if ".new." in p or ".tmp." in p]
 
 
-def test_sigterm_saves_what_was_trained_since_the_last_evaluation(tmp_path):
-    """A cancel (the lab's, a session's stop) saves at the end of the batch under way: with
-    evaluations far apart, the saved state is past the last one, and --resume goes on there."""
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["sigterm", "ctrl-c"])
+def test_sigterm_saves_what_was_trained_since_the_last_evaluation(tmp_path, sig):
+    """A cancel (the lab's, a session's stop, Ctrl-C in a terminal) saves at the end of the
+    batch under way: with evaluations far apart, the saved state is past the last one, and
+    --resume goes on there."""
     run = tmp_path / "run"
     args = [*TINY, "--eval-every", "1000", "--out", str(run)]  # later flags win: no save before 1,000
     proc = subprocess.Popen(
@@ -75,7 +78,7 @@ def test_sigterm_saves_what_was_trained_since_the_last_evaluation(tmp_path):
         stderr=subprocess.PIPE,
     )
     assert _wait_progress(run, 6, proc), proc.stderr.read().decode()[-2000:]
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(sig)
     assert proc.wait(timeout=120) == 143
     progress = json.loads((run / "progress.json").read_text())
     counters = read_tensor_dir(resolve_checkpoint(run / "resume"))[1]["counters"]

@@ -120,6 +120,20 @@ def test_a_new_run_says_when_it_rounds_its_episodes_up_to_whole_batches(tmp_path
     assert "trains 4 episodes: whole batches of its 2 envs (3 asked)" in capsys.readouterr().err
 
 
+def test_a_new_run_without_goal_trains_in_its_envs_own_protoge_and_says_fp32_when_the_cpu_lacks_bf16(
+    tmp_path, capsys, monkeypatch
+):
+    import agent.precision
+    from tests.conftest import TINY_ARGS
+
+    monkeypatch.setattr(agent.precision, "native_bf16", lambda device="cpu": False)
+    argv = ["train", "--env", "reach", "--episodes", "2", "--out", str(tmp_path / "r"), "--no-progress"]
+    assert main([*argv, *TINY_ARGS]) == 0  # objgrip, the default elsewhere, is no reach space
+    config = json.loads((tmp_path / "r" / "config.json").read_text())
+    assert (config["goal"], config["amp"]) == ("grip", "none")
+    assert "note: the cpu preset trains in fp32 on cpu: it has no bf16 units" in capsys.readouterr().err
+
+
 def test_a_config_json_with_a_wrong_type_names_the_file(run, capsys):
     cfg = json.loads((run / "config.json").read_text())
     for bad, problem in (
