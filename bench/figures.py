@@ -205,8 +205,7 @@ def precisions(runs: list[Path]) -> str:
     one only where runs of a configuration differ in it, and the `cpu` preset's depends on
     the machine (bf16 where the CPU has bf16 units)."""
     names = {
-        "bf16" if rundir.readrundir.json_object(d / rundir.CONFIG).get("amp") == "bf16" else "fp32"
-        for d in runs
+        "bf16" if rundir.read_json_object(d / rundir.CONFIG).get("amp") == "bf16" else "fp32" for d in runs
     }
     return " and ".join(sorted(names))
 

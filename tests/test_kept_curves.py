@@ -86,3 +86,14 @@ def test_a_finished_run_of_another_config_under_a_kept_name_leaves_the_kept_curv
     assert kept_runs(("runs/panel",), curves=curves, root=tmp_path) == (kept, [])
     assert {name: (kept[0] / name).read_bytes() for name in CURVE_FILES} == before
     assert "another config" in capsys.readouterr().out
+
+
+def test_a_panel_says_which_precisions_its_runs_computed_in(tmp_path):
+    from bench.figures import precisions
+
+    fp32 = make_run(tmp_path, "push-objgrip-future-s0", "done", 400)
+    bf16 = make_run(tmp_path, "push-objgrip-future-s1", "done", 400)
+    config = json.loads((bf16 / "config.json").read_text())
+    (bf16 / "config.json").write_text(json.dumps({**config, "amp": "bf16"}))
+    assert precisions([fp32]) == "fp32" and precisions([bf16]) == "bf16"
+    assert precisions([fp32, bf16]) == "bf16 and fp32"
