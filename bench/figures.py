@@ -153,15 +153,18 @@ def keep_curve(run: Path, dest: Path) -> str:
     "another config" (a kept curve of another configuration under this name stays).
 
     All files are read before any is written, through the run-dir reader (regular files
-    only: a run dir is anyone's, and docs/ is committed), and "finished" is judged on the
-    progress.json read here, since a sweep may resume the run at any moment. A kept curve is
-    replaced only by its own run grown further: its old progress.json goes first and the new
-    one comes last, so a crash between never leaves a curve that reads finished with another
-    run's files.
+    only: a run dir is anyone's, and docs/ is committed). "Finished" is judged on the
+    progress.json read here, and it must read the same after the other files: a sweep may
+    resume the run at any moment. A kept curve is replaced only by its own run grown further:
+    its old progress.json goes first and the new one comes last, so a crash between never
+    leaves a curve that reads finished with another run's files.
     """
-    files = {name: rundir.read_regular(run / name, rundir.MAX_METRICS_BYTES) for name in CURVE_FILES}
-    if not rundir.Progress(rundir.json_object(files[rundir.PROGRESS], rundir.PROGRESS)).finished():
+    progress = rundir.read_progress(run)
+    if not progress.finished():  # a run not started has no metrics.jsonl yet
         return "unfinished"
+    files = {name: rundir.read_regular(run / name, rundir.MAX_METRICS_BYTES) for name in CURVE_FILES}
+    if rundir.json_object(files[rundir.PROGRESS], rundir.PROGRESS) != progress.record:
+        return "unfinished"  # resumed while we read
     if all((dest / name).is_file() and (dest / name).read_bytes() == data for name, data in files.items()):
         return "same"
     if (dest / rundir.CONFIG).is_file():

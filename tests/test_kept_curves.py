@@ -41,6 +41,11 @@ def test_a_finished_run_is_kept_and_still_drawn_after_the_runs_dir_is_lost(tmp_p
     shutil.rmtree(tmp_path / "runs")  # the machine comes back without runs/
     assert kept_runs(("runs/panel",), curves=curves, root=tmp_path) == (kept, [])
 
+    fresh = tmp_path / "runs" / "panel" / "push-objgrip-future-s2"  # just launched: a config only
+    fresh.mkdir(parents=True)
+    (fresh / "config.json").write_text((kept[0] / "config.json").read_text())
+    assert kept_runs(("runs/panel",), curves=curves, root=tmp_path) == (kept, [fresh])
+
 
 def test_a_rerun_under_a_kept_name_neither_hides_the_curve_nor_replaces_it_before_it_finishes(tmp_path):
     make_run(tmp_path, "push-objgrip-future-s0", "done", 400)
