@@ -195,19 +195,32 @@ def _train(args: argparse.Namespace) -> int:
     if cfg.amp == "bf16" and trainer.episodes < cfg.episodes and not native_bf16(cfg.device):
         fix = "a run resumed keeps its precision" if args.resume else "--amp none trains in fp32"
         print(f"note: this run computes in bf16; {EMULATED} ({fix})", file=sys.stderr)
-    bar = None
-    if not args.no_progress:
+    desc = f"{cfg.env}/{cfg.goal}/{cfg.relabel}"
+    warming_up = trainer.agent.updates == 0
+
+    def new_bar(initial: int, warm_up: bool) -> Any:
         from tqdm import tqdm
 
-        bar = tqdm(
+        return tqdm(
             total=cfg.episodes,
-            initial=trainer.episodes,
+            initial=initial,
             unit="ep",
             dynamic_ncols=True,
-            desc=f"{cfg.env}/{cfg.goal}/{cfg.relabel}",
+            desc=f"{desc} (warm-up)" if warm_up else desc,
+            leave=not warm_up,
         )
 
+    bar = None if args.no_progress else new_bar(trainer.episodes, warming_up)
+
     def progress(t: Trainer, last: dict) -> None:
+        nonlocal bar, warming_up
+        if warming_up and t.agent.updates > 0:
+            # The warm-up's episodes take no gradient steps and run several times faster:
+            # a rate (and time left) that counted them would promise far too much.
+            warming_up = False
+            if bar is not None:
+                bar.close()
+                bar = new_bar(t.episodes, warm_up=False)
         if bar is not None:
             bar.update(t.episodes - bar.n)
             if last:
@@ -386,8 +399,15 @@ def main(argv: list[str] | None = None) -> int:
     _add_train(sub)
     p = sub.add_parser("eval", help="coarse-space success of a checkpoint on the unmodified env")
     p.add_argument("path", type=Path, help="run directory or checkpoint directory")
-    p.add_argument("--episodes", type=_positive_int, default=100)
-    p.add_argument("--seed", type=_seed, default=123)
+    p.add_argument(
+        "--episodes", type=_positive_int, default=100, help="test episodes (default 100; +-0.05 at 0.7)"
+    )
+    p.add_argument(
+        "--seed",
+        type=_seed,
+        default=123,
+        help="episode k resets with seed + k (default 123): one seed, the same episodes for every agent",
+    )
     p.add_argument("--out", type=Path, default=None, help="also write the result here (e.g. DIR/eval.json)")
     p = sub.add_parser(
         "ship", help="make a run's checkpoint a shipped agent (checkpoints/NAME) with its own eval.json"
@@ -403,9 +423,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=_seed, default=123)
     p.add_argument("--replace", action="store_true", help="replace the agent already shipped under that name")
     p = sub.add_parser("plot", help="learning curves (coarse test success vs episodes) of run directories")
-    p.add_argument("runs", type=Path, nargs="+")
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--title", default=None)
+    p.add_argument(
+        "runs", type=Path, nargs="+", help="run directories, or directories holding them (a sweep's out)"
+    )
+    p.add_argument("--out", type=Path, required=True, help="figure file: .png, .svg or .pdf")
+    p.add_argument("--title", default=None, help="title above the axes (wrapped to fit)")
     p = sub.add_parser("sweep", help="run a grid of training runs (local process pool or Ray)")
     p.add_argument(
         "spec",

@@ -20,6 +20,17 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
 TITLE_WIDTH = 70  # characters of a title line that fit the 7-inch figure
+#: What `--out` may name: a raster for a README, vectors for a paper.
+FIGURE_FORMATS = ("png", "svg", "pdf")
+
+
+def figure_format(out: Path) -> str:
+    """The format `out`'s suffix names; checked before any curve is read, so a typo costs nothing."""
+    fmt = out.suffix.lower().lstrip(".")
+    if fmt not in FIGURE_FORMATS:
+        names = ", ".join(f".{f}" for f in FIGURE_FORMATS)
+        raise ValueError(f"{out}: a figure file must end in {names}")
+    return fmt
 
 
 def run_label(config: dict[str, Any]) -> str:
@@ -157,18 +168,21 @@ def draw(ax: Axes, groups: dict[str, list[tuple[np.ndarray, np.ndarray]]]) -> di
     return summary
 
 
-def save_png(fig: Figure, out: Path, dpi: int) -> None:
-    """Render in memory, then write atomically: a crash never leaves half a figure."""
+def save_figure(fig: Figure, out: Path, dpi: int) -> None:
+    """Render in memory in the format `out` names, then write atomically: a crash never
+    leaves half a figure."""
     import matplotlib.pyplot as plt
 
-    png = io.BytesIO()
-    fig.savefig(png, format="png", dpi=dpi)
+    data = io.BytesIO()
+    fig.savefig(data, format=figure_format(out), dpi=dpi)
     plt.close(fig)
-    atomic_write_bytes(out, png.getvalue())
+    atomic_write_bytes(out, data.getvalue())
 
 
 def plot(run_dirs: list[Path], out: Path, title: str | None = None) -> dict[str, dict]:
     """Mean and min/max band over seeds per label; returns a summary per label."""
+    out = Path(out)
+    figure_format(out)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -190,5 +204,5 @@ def plot(run_dirs: list[Path], out: Path, title: str | None = None) -> dict[str,
         # tight_layout fits the axes, not a title wider than the figure: wrap it instead.
         ax.set_title(textwrap.fill(title, TITLE_WIDTH), fontsize=11)
     fig.tight_layout()
-    save_png(fig, Path(out), dpi=120)
+    save_figure(fig, out, dpi=120)
     return summary

@@ -284,9 +284,14 @@ class Session:
             self.sim = None
 
     def _run(self, command: Any, queued: bool = True) -> None:
-        """Run one command; its failure is shown in the tab, never raised out of the worker."""
+        """Run one command; its failure is shown in the tab, never raised out of the worker.
+
+        A closed tab's commands are dropped: whatever they drew would go to a connection
+        that no longer exists (viser warns of each such write).
+        """
         try:
-            self._handler_table[type(command)](command)
+            if not self.closed.is_set():
+                self._handler_table[type(command)](command)
         except (GoalError, CheckpointError, ValueError) as e:
             self.show_message(f"**Refused:** {escape(str(e))}")
         except Exception as e:  # keep the tab alive whatever one command does
@@ -339,7 +344,9 @@ class Session:
         self._set_agent_b("(none)")  # B was of the old env; the rollout goes with the reset below
         if self.mj_scene is not None:
             self.mj_scene.remove()
-        self.mj_scene = MujocoScene(self.client.scene, scene.bodies, scene.look)
+        self.mj_scene = MujocoScene(self.client.scene, scene.bodies, scene.look, stop=self.closed)
+        if self.closed.is_set():  # the tab closed mid-build: the rest would go nowhere
+            return
         self.mj_scene.follow_camera(
             np.asarray(self.client.camera.position), np.asarray(self.client.camera.look_at)
         )

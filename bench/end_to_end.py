@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from agent.config import TrainConfig, preset  # noqa: E402
 from agent.train import Trainer  # noqa: E402
 from app.cli import OVERRIDABLE, field_type  # noqa: E402
-from app.plot import save_png  # noqa: E402
+from app.plot import save_figure  # noqa: E402
 from bench.results import write_block  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -194,7 +194,7 @@ def summarize(target: float, write: bool = True) -> None:
         plt.close(fig)
         print("\n".join(table))
         return
-    save_png(fig, PNG, dpi=110)
+    save_figure(fig, PNG, dpi=110)
     lines = [
         "Commands: `.venv/bin/python bench/end_to_end.py --preset cpu --seeds 10 11 12 --episodes 3000`, "
         "then `.venv/bin/python bench/end_to_end.py --summarize-only` "

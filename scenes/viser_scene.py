@@ -8,6 +8,7 @@ default environment map (`scenes.lighting`).
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,10 +30,20 @@ class MujocoScene:
     """The handles of one env's scene in one client; `remove` before building another."""
 
     def __init__(
-        self, scene, bodies: list[BodyMesh], look: SceneLook, prefix: str = "/mujoco", lit: bool = True
+        self,
+        scene,
+        bodies: list[BodyMesh],
+        look: SceneLook,
+        prefix: str = "/mujoco",
+        lit: bool = True,
+        stop: threading.Event | None = None,
     ):
         """`lit=False` builds a copy of the bodies only (a second agent's scene beside the
-        first, under a prefix whose frame offsets it), which the first's lights light."""
+        first, under a prefix whose frame offsets it), which the first's lights light.
+
+        A build is a few hundred messages; once `stop` is set (the tab closed) it adds no
+        more, and `remove` takes away what it did add.
+        """
         self.scene = scene
         self.prefix = prefix
         if lit:
@@ -42,7 +53,11 @@ class MujocoScene:
                 scene.set_background_image(np.full((4, 4, 3), look.background, dtype=np.uint8), format="png")
         self.frames = []
         self._handles = []
+        self.headlight = None
+        stopped = stop.is_set if stop is not None else lambda: False
         for b in bodies:
+            if stopped():
+                return
             frame = scene.add_frame(f"{prefix}/bodies/{b.body_id}", show_axes=False)
             self.frames.append(frame)
             for part in b.parts:
@@ -58,8 +73,7 @@ class MujocoScene:
                         receive_shadow=False,
                     )
                 )
-        self.headlight = None
-        if not lit:
+        if not lit or stopped():
             return
         self._handles += add_lights(scene, list(look.lights), prefix=f"{prefix}/lights")
         if look.headlight is not None:

@@ -183,6 +183,11 @@ CASES = {
         None,
         "nothing to plot: no run among the given paths has an evaluation",
     ),
+    "plot-out-not-a-figure": (
+        lambda t: [*plot(t, run_dir(t, "shipped", "shipped"))[:-1], str(t / "fig.txt")],
+        "fig.txt",
+        "a figure file must end in .png, .svg, .pdf",
+    ),
     # protoge eval PATH
     "eval-missing-path": (lambda t: ["eval", str(t / "nope")], "nope", "no such file or directory"),
     "eval-not-a-checkpoint": (
@@ -316,6 +321,15 @@ def test_metrics_lines_that_are_not_evaluations_are_skipped(tmp_path, capsys):
     curves = json.loads(capsys.readouterr().out)["curves"]
     assert curves["push OBJGRIP-fa"]["seeds"] == 1
     assert (tmp_path / "fig.png").stat().st_size > 1000
+
+
+def test_plot_writes_the_format_its_out_names(tmp_path, capsys):
+    run = run_dir(tmp_path, "shipped", "shipped")
+    svg, pdf = tmp_path / "fig.svg", tmp_path / "fig.PDF"
+    assert main([*plot(tmp_path, run)[:-1], str(svg)]) == 0
+    assert main([*plot(tmp_path, run)[:-1], str(pdf)]) == 0
+    assert svg.read_bytes().lstrip().startswith(b"<?xml") and b"<svg" in svg.read_bytes()
+    assert pdf.read_bytes().startswith(b"%PDF")
 
 
 def test_eval_checks_sizes_against_the_weights_before_building_the_net(tmp_path, capsys, monkeypatch):

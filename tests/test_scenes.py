@@ -179,3 +179,38 @@ def test_the_help_legend_names_the_markers_colours_and_threshold():
     r, g, b = markers.ACHIEVED_COLOR
     assert "(orange dot)" in text and r > g > b
     assert f"{COARSE_THRESHOLD} m" in text
+
+
+def test_a_build_stops_adding_once_its_tab_has_closed():
+    """A tab closed mid-build: nothing more goes to its dead connection, and `remove` still
+    takes away what the build had added."""
+    import threading
+
+    from app.scene_cache import SceneCache
+    from scenes.viser_scene import MujocoScene
+
+    env_scene = SceneCache().get("push")
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        scene, stop = server.scene, threading.Event()
+        meshes = []
+        real_add = scene.add_mesh_simple
+
+        def add_mesh(*args, **kwargs):
+            assert not stop.is_set(), "a mesh was added after the tab closed"
+            meshes.append(args[0])
+            if len(meshes) == 3:
+                stop.set()  # the tab closes while this mesh goes out
+            return real_add(*args, **kwargs)
+
+        scene.add_mesh_simple = add_mesh
+        built = MujocoScene(scene, env_scene.bodies, env_scene.look, stop=stop)
+        total = sum(len(b.parts) for b in env_scene.bodies)
+        assert 3 <= len(meshes) < total and built.headlight is None  # no lights either
+        built.remove()
+        assert built.frames == [] and built._handles == []
+        scene.add_mesh_simple = real_add
+        whole = MujocoScene(scene, env_scene.bodies, env_scene.look, stop=threading.Event())
+        assert len(whole.frames) == len(env_scene.bodies) and whole.headlight is not None
+    finally:
+        server.stop()

@@ -363,6 +363,18 @@ def test_closing_a_tab_mid_rollout_leaks_nothing(lab):
         t.close()
 
 
+def test_a_closed_tabs_queued_commands_are_dropped(lab):
+    """A command that reaches the worker after its tab closed would draw on a dead connection."""
+    s = session(lab)
+    ran = []
+    s._handler_table[cmd.RandomGoal] = ran.append
+    s._run(cmd.RandomGoal(), queued=False)
+    s.close()
+    assert wait_for(lambda: not s.worker.is_alive(), 5)
+    s._run(cmd.RandomGoal(), queued=False)
+    assert len(ran) == 1
+
+
 def test_a_corrupt_agent_is_refused_and_the_tab_keeps_working(lab, tiny_checkpoints):
     """Someone else's broken checkpoint in the runs dir: one clear message, nothing else breaks."""
     import shutil
