@@ -206,13 +206,15 @@ def paper(env: str = "push", **overrides: Any) -> TrainConfig:
 
 
 #: What the `cpu` preset changes relative to `paper` (measurements: docs/RESULTS.md).
-#: threads=1, actor_thread=True: two OpenMP threads fall to 0.12-0.20 of their speed when
-#: another process takes part of a core (a lab tab, a second run); one thread keeps its
-#: speed there but is 17-27 % slower alone; one thread plus the actor thread computes the
-#: same numbers as one thread, is level with two alone (0.90-1.0 of their speed) and keeps
-#: 0.70-0.74 of its own beside a busy core (`bench/contention.py`, RESULTS "Threads under
-#: contention"; on an AVX2-only CPU in fp32: 0.66 of two threads alone, 0.77 of its own beside
-#: a busy core). Lab jobs and shared sweeps turn the actor thread off.
+#: threads=1, actor_thread=True. On the AMX CPU (bf16): two OpenMP threads fall to 0.12-0.20
+#: of their speed when another process takes part of a core (a lab tab, a second run); one
+#: thread keeps its speed there but is 17-27 % slower alone; one thread plus the actor thread
+#: computes the same numbers as one thread, is level with two alone (0.90-1.0 of their speed)
+#: and keeps 0.70-0.74 of its own beside a busy core. On an AVX2-only CPU (fp32): two threads
+#: fall to 0.02-0.03, one thread is 38 % slower alone, the actor thread 34 % and keeps 0.77
+#: beside a busy core; it stays the default there for the same arithmetic and the 2x bound
+#: (`bench/contention.py`, RESULTS "Threads under contention"). Lab jobs and shared sweeps
+#: turn the actor thread off.
 #: amp: bf16 where the device multiplies it in hardware (2.6-3.0x the plain fp32 update on an
 #: AMX CPU), fp32 elsewhere (emulated bf16 is 37x slower): `agent.precision.native_bf16`.
 CPU_CHANGES: dict[str, Any] = dict(

@@ -400,7 +400,10 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("eval", help="coarse-space success of a checkpoint on the unmodified env")
     p.add_argument("path", type=Path, help="run directory or checkpoint directory")
     p.add_argument(
-        "--episodes", type=_positive_int, default=100, help="test episodes (default 100; +-0.05 at 0.7)"
+        "--episodes",
+        type=_positive_int,
+        default=100,
+        help="test episodes (default 100: a standard error of 0.05 at 0.7)",
     )
     p.add_argument(
         "--seed",

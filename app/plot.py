@@ -28,8 +28,8 @@ def figure_format(out: Path) -> str:
     """The format `out`'s suffix names; checked before any curve is read, so a typo costs nothing."""
     fmt = out.suffix.lower().lstrip(".")
     if fmt not in FIGURE_FORMATS:
-        names = ", ".join(f".{f}" for f in FIGURE_FORMATS)
-        raise ValueError(f"{out}: a figure file must end in {names}")
+        *rest, last = (f".{f}" for f in FIGURE_FORMATS)
+        raise ValueError(f"{out}: a figure file must end in {', '.join(rest)} or {last}")
     return fmt
 
 
@@ -173,8 +173,13 @@ def save_figure(fig: Figure, out: Path, dpi: int) -> None:
     leaves half a figure."""
     import matplotlib.pyplot as plt
 
+    fmt = figure_format(out)
+    # Vector formats stamp the date, and SVG draws random element ids: without both a redrawn
+    # figure of the same runs is the same file, so a committed one changes only with its data.
+    metadata = {"svg": {"Date": None}, "pdf": {"CreationDate": None}}.get(fmt)
     data = io.BytesIO()
-    fig.savefig(data, format=figure_format(out), dpi=dpi)
+    with plt.rc_context({"svg.hashsalt": "protoge"}):
+        fig.savefig(data, format=fmt, dpi=dpi, metadata=metadata)
     plt.close(fig)
     atomic_write_bytes(out, data.getvalue())
 

@@ -287,7 +287,8 @@ class Session:
         """Run one command; its failure is shown in the tab, never raised out of the worker.
 
         A closed tab's commands are dropped: whatever they drew would go to a connection
-        that no longer exists (viser warns of each such write).
+        that no longer exists (viser warns once, then keeps such writes in a buffer nobody
+        drains).
         """
         try:
             if not self.closed.is_set():

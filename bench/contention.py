@@ -87,7 +87,7 @@ def train_for(seconds: float, threads: int, flags: tuple[str, ...], env: dict, c
         try:
             start = _wait_progress(run / "progress.json", lambda p: p.get("updates", 0) > 0, 300)
             time.sleep(seconds)
-            # progress.json is written once a batch of episodes (300 updates here): a run slower
+            # progress.json is written once a batch of episodes (200 updates here): a run slower
             # than a batch per `seconds` would show none, so wait for the next write.
             end = _wait_progress(run / "progress.json", lambda p: p["updates"] > start["updates"], 600)
         finally:

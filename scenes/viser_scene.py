@@ -41,8 +41,8 @@ class MujocoScene:
         """`lit=False` builds a copy of the bodies only (a second agent's scene beside the
         first, under a prefix whose frame offsets it), which the first's lights light.
 
-        A build is a few hundred messages; once `stop` is set (the tab closed) it adds no
-        more, and `remove` takes away what it did add.
+        A build sends every body's meshes; once `stop` is set (the tab closed) it adds no
+        more bodies, and the part built is good only for `remove`, which takes it away.
         """
         self.scene = scene
         self.prefix = prefix

@@ -183,10 +183,10 @@ CASES = {
         None,
         "nothing to plot: no run among the given paths has an evaluation",
     ),
-    "plot-out-not-a-figure": (
-        lambda t: [*plot(t, run_dir(t, "shipped", "shipped"))[:-1], str(t / "fig.txt")],
+    "plot-out-not-a-figure": (  # refused before any run is read: this one does not exist
+        lambda t: [*plot(t, t / "nope")[:-1], str(t / "fig.txt")],
         "fig.txt",
-        "a figure file must end in .png, .svg, .pdf",
+        "a figure file must end in .png, .svg or .pdf",
     ),
     # protoge eval PATH
     "eval-missing-path": (lambda t: ["eval", str(t / "nope")], "nope", "no such file or directory"),
@@ -330,6 +330,9 @@ def test_plot_writes_the_format_its_out_names(tmp_path, capsys):
     assert main([*plot(tmp_path, run)[:-1], str(pdf)]) == 0
     assert svg.read_bytes().lstrip().startswith(b"<?xml") and b"<svg" in svg.read_bytes()
     assert pdf.read_bytes().startswith(b"%PDF")
+    again = tmp_path / "again.svg"
+    assert main([*plot(tmp_path, run)[:-1], str(again)]) == 0
+    assert again.read_bytes() == svg.read_bytes()  # no date stamped in: a redraw is the same file
 
 
 def test_eval_checks_sizes_against_the_weights_before_building_the_net(tmp_path, capsys, monkeypatch):
