@@ -45,6 +45,14 @@ ARRANGEMENTS = (
     ("1 thread + collector thread (--overlap true)", 1, ("--overlap", "true", *OFF), {}),
     # Each actor step on a second thread beside the next critic step: one hand-over per update.
     ("1 thread + actor thread (--actor-thread true)", 1, ("--actor-thread", "true"), {}),
+    # The same, with glibc keeping freed memory instead of unmapping it: two threads that
+    # allocate and free activations each map and fault in fresh pages otherwise.
+    (
+        "1 thread + actor thread, glibc keeps freed memory",
+        1,
+        ("--actor-thread", "true"),
+        {"MALLOC_MMAP_THRESHOLD_": "33554432", "MALLOC_TRIM_THRESHOLD_": "17179869184"},
+    ),
 )
 
 
