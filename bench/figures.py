@@ -213,6 +213,16 @@ def precisions(runs: list[Path]) -> str:
     return " and ".join(sorted(names))
 
 
+def trained(runs: list[Path]) -> str:
+    """How many episodes the finished runs trained ("5,000 episodes each", "4,000 to 5,000
+    episodes"): a run kept at a smaller budget than its spec's counts as finished until its
+    sweep grows it, and the table must not pass it off as one of the title's length."""
+    counts = sorted({rundir.read_progress(d).episodes for d in runs})
+    if len(counts) == 1:
+        return f"{counts[0]:,} episodes each"
+    return f"{counts[0]:,} to {counts[-1]:,} episodes"
+
+
 def block(runs: tuple[str, ...], png: str, title: str, spec: str) -> list[str] | None:
     finished, growing_dirs = kept_runs(runs)
     if not finished:
@@ -222,7 +232,7 @@ def block(runs: tuple[str, ...], png: str, title: str, spec: str) -> list[str] |
         f"![{title}]({Path(png).name})",
         "",
         f"Runs: `protoge sweep {spec} --workers 2`; plot and table: `python bench/figures.py`.",
-        f"The runs computed in {precisions(finished)}.",
+        f"The runs computed in {precisions(finished)} and trained {trained(finished)}.",
         "Episodes until the 24-episode coarse test success first reached 0.5 / 0.9, per seed",
         "('-': not within the episodes run).",
         "",

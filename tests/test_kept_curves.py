@@ -102,3 +102,14 @@ def test_a_panel_says_which_precisions_its_runs_computed_in(tmp_path):
     (bf16 / "config.json").write_text(json.dumps({**config, "amp": "bf16"}))
     assert precisions([fp32]) == "fp32" and precisions([bf16]) == "bf16"
     assert precisions([fp32, bf16]) == "bf16 and fp32"
+
+
+def test_a_panel_says_how_long_its_runs_trained(tmp_path):
+    """A run kept at a smaller budget than its spec's is drawn until its sweep grows it: the
+    block says so, instead of passing it off as one of the title's length."""
+    from bench.figures import trained
+
+    short = make_run(tmp_path, "push-objgrip-future-s0", "done", 400)
+    long = make_run(tmp_path, "push-objgrip-future-s1", "done", 600, total=600)
+    assert trained([long]) == "600 episodes each"
+    assert trained([short, long]) == "400 to 600 episodes"
