@@ -47,13 +47,29 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be used; the message names the file and the reason."""
 
 
+def umask() -> int:
+    """The process's umask, read without setting it (`os.umask` sets it, for every thread)."""
+    with contextlib.suppress(OSError, ValueError, StopIteration):
+        status = Path("/proc/self/status").read_text()
+        return int(next(line for line in status.splitlines() if line.startswith("Umask:")).split()[1], 8)
+    mask = os.umask(0o022)  # no /proc: the one way left, briefly
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write via a temp file in the same directory, fsync, then rename over `path`."""
+    """Write via a temp file in the same directory, fsync, then rename over `path`.
+
+    The file gets the mode a plain `open(path, "w")` would give it (0666 less the umask),
+    not mkstemp's private 0600: a run's files and figures stay readable where the user's
+    other files are (a class sharing one machine, a web directory).
+    """
     path = Path(path)
     tmp = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp.", dir=path.parent)
+        os.fchmod(fd, 0o666 & ~umask())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -95,6 +111,7 @@ def write_tensor_dir(directory: Path, tensors: dict[str, np.ndarray], meta: dict
     directory.parent.mkdir(parents=True, exist_ok=True)
     new = Path(tempfile.mkdtemp(prefix=f".{directory.name}.new.", dir=directory.parent))
     try:
+        new.chmod(0o777 & ~umask())  # as mkdir would make it, not mkdtemp's 0700
         write_tensor_files(new, tensors, meta)
         swap_in(new, directory)
     except BaseException:

@@ -5,6 +5,7 @@ skipped with the reason elsewhere). A failed save must give one clear error and 
 the last good checkpoint and resume state intact, so nothing is lost.
 """
 
+import os
 import subprocess
 import sys
 
@@ -101,3 +102,27 @@ def test_read_only_runs_dir_gives_a_clear_error_and_still_evaluates(small_fs):
     )
     assert e.returncode == 0, e.stderr[-2000:]
     assert _episodes(run, "checkpoint") == 4
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o077])
+def test_atomic_writes_get_the_mode_a_plain_write_would(tmp_path, mask):
+    """Not mkstemp's private 0600 (and mkdtemp's 0700): a run's files, checkpoints and
+    figures are as readable as the user's umask makes every other file."""
+    import numpy as np
+
+    from agent.checkpoint import atomic_write_bytes, umask, write_tensor_dir
+
+    before = os.umask(mask)
+    try:
+        assert umask() == mask
+        atomic_write_bytes(tmp_path / "fig.png", b"x")
+        write_tensor_dir(tmp_path / "ckpt", {"actor.w": np.zeros(2, np.float32)}, {"env": "push"})
+        plain = tmp_path / "plain"
+        plain.write_bytes(b"x")
+        (tmp_path / "plain-dir").mkdir()
+    finally:
+        os.umask(before)
+    mode = lambda p: p.stat().st_mode & 0o777  # noqa: E731
+    assert mode(tmp_path / "fig.png") == mode(plain) == 0o666 & ~mask
+    assert mode(tmp_path / "ckpt") == mode(tmp_path / "plain-dir") == 0o777 & ~mask
+    assert {mode(p) for p in (tmp_path / "ckpt").iterdir()} == {0o666 & ~mask}
