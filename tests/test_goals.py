@@ -187,3 +187,35 @@ def test_the_lead_part_is_the_object_target_or_else_the_gripper():
     assert goal_space("reach", "grip").lead.name == "gripper"
     for env in ("push", "pickandplace", "slide"):
         np.testing.assert_array_equal(goal_space(env, coarse_space_name(env)).lead_point(g[:3]), g[:3])
+
+
+@pytest.mark.parametrize("env,space_name", PAIRS)
+def test_the_subset_check_passes_every_shipped_space(env, space_name):
+    from agent.protoge_check import check_subset
+
+    result = check_subset(goal_space(env, space_name), samples=4000)
+    assert result.holds, (result.reached, result.states[:3])
+    assert result.reached > 3000  # almost every sample landed inside the Protoge's set
+
+
+def test_the_subset_check_finds_protoges_that_are_not_subsets():
+    """Three ways to get a Protoge wrong, each caught with counterexamples to show."""
+    from dataclasses import replace
+
+    from agent.goals import Criterion
+    from agent.protoge_check import check_subset
+
+    obj, objgrip = goal_space("push", "obj"), goal_space("push", "objgrip")
+    wrong = {
+        # an element-wise box around the target holds the ball's corners: a superset
+        "box instead of ball": replace(obj, criteria=(Criterion((0, 1, 2), "linf", 0.05),)),
+        "looser ball": replace(obj, criteria=(Criterion((0, 1, 2), "l2", 0.06),)),
+        # the gripper alone says nothing of where the object is
+        "object left free": replace(objgrip, criteria=objgrip.criteria[1:]),
+    }
+    for what, space in wrong.items():
+        result = check_subset(space, samples=4000)
+        assert not result.holds and len(result.states) > 0, what
+        coarse = goal_space("push", "obj")
+        assert not coarse.success(coarse.achieved(result.states), result.goals).any(), what
+        assert space.success(space.achieved(result.states), space.protoge(result.goals)).all(), what
