@@ -47,14 +47,28 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be used; the message names the file and the reason."""
 
 
-def umask() -> int:
-    """The process's umask, read without setting it (`os.umask` sets it, for every thread)."""
-    with contextlib.suppress(OSError, ValueError, StopIteration):
+def umask() -> int | None:
+    """The process's umask as Linux reports it, or None where it cannot be read without
+    setting it (`os.umask` sets it for every thread at once: another thread's file made in
+    that moment would get the wrong mode)."""
+    with contextlib.suppress(OSError, ValueError, IndexError, StopIteration):
         status = Path("/proc/self/status").read_text()
         return int(next(line for line in status.splitlines() if line.startswith("Umask:")).split()[1], 8)
-    mask = os.umask(0o022)  # no /proc: the one way left, briefly
-    os.umask(mask)
-    return mask
+    return None
+
+
+def _plain_mode(fd_or_path: int | Path, full: int) -> None:
+    """Give a mkstemp/mkdtemp result the mode plain creation would (`full` less the umask).
+    Best effort: where the umask is unknown, or the filesystem refuses chmod (some CIFS and
+    FUSE mounts), it stays private, which loses nothing."""
+    mask = umask()
+    if mask is None:
+        return
+    with contextlib.suppress(OSError):
+        if isinstance(fd_or_path, int):
+            os.fchmod(fd_or_path, full & ~mask)
+        else:
+            fd_or_path.chmod(full & ~mask)
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -69,7 +83,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp.", dir=path.parent)
-        os.fchmod(fd, 0o666 & ~umask())
+        _plain_mode(fd, 0o666)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -111,7 +125,7 @@ def write_tensor_dir(directory: Path, tensors: dict[str, np.ndarray], meta: dict
     directory.parent.mkdir(parents=True, exist_ok=True)
     new = Path(tempfile.mkdtemp(prefix=f".{directory.name}.new.", dir=directory.parent))
     try:
-        new.chmod(0o777 & ~umask())  # as mkdir would make it, not mkdtemp's 0700
+        _plain_mode(new, 0o777)  # as mkdir would make it, not mkdtemp's 0700
         write_tensor_files(new, tensors, meta)
         swap_in(new, directory)
     except BaseException:

@@ -211,9 +211,8 @@ def paper(env: str = "push", **overrides: Any) -> TrainConfig:
 #: thread keeps its speed there but is 17-27 % slower alone; one thread plus the actor thread
 #: computes the same numbers as one thread, is level with two alone (0.90-1.0 of their speed)
 #: and keeps 0.70-0.74 of its own beside a busy core. On an AVX2-only CPU (fp32): two threads
-#: fall to 0.02-0.03, one thread is 29-38 % slower alone, the actor thread 15-34 % and keeps
-#: 0.72-0.77 beside a busy core; it stays the default there for the same arithmetic, the 2x
-#: bound and being faster alone than one thread in every measurement
+#: fall to 0.02-0.03, one thread is 29-39 % slower alone, the actor thread 8-11 % side by side
+#: (`bench/actor_overlap.py`) and keeps 0.67-0.78 beside a busy core
 #: (`bench/contention.py`, RESULTS "Threads under contention"). Lab jobs and shared sweeps
 #: turn the actor thread off.
 #: amp: bf16 where the device multiplies it in hardware (2.6-3.0x the plain fp32 update on an

@@ -376,6 +376,8 @@ def _pushandreach_space(name: str) -> GoalSpace:
             np.eye(6),
             np.zeros(6),
         )
+    if name != "all":  # a name added to space_names needs its own case here
+        raise ValueError(f"pushandreach has no goal space {name!r} built")
     # ALL: the gripper part keeps the native L2 ball (an element-wise box would be a
     # superset of it and break the subset property); object_rel_pos = box - gripper.
     matrix = np.zeros((6, 25))

@@ -31,7 +31,8 @@ EVAL = "eval.json"
 #: One path component, never hidden (hidden names are the builder's temps, which the lab
 #: skips) and never a swap's `.old`/`.new`.
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
-FILE_MODE, DIR_MODE = 0o644, 0o755  # mkstemp/mkdtemp make 0600/0700: others must read an agent
+#: Whatever the shipper's umask: a shipped agent is for others to read (the lab, a class).
+FILE_MODE, DIR_MODE = 0o644, 0o755
 #: A live run replaces its checkpoint every few minutes; a read that straddles the swap
 #: fails its hash check and is simply read again.
 READ_TRIES, READ_PAUSE_S = 3, 0.5

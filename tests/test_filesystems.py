@@ -126,3 +126,21 @@ def test_atomic_writes_get_the_mode_a_plain_write_would(tmp_path, mask):
     assert mode(tmp_path / "fig.png") == mode(plain) == 0o666 & ~mask
     assert mode(tmp_path / "ckpt") == mode(tmp_path / "plain-dir") == 0o777 & ~mask
     assert {mode(p) for p in (tmp_path / "ckpt").iterdir()} == {0o666 & ~mask}
+
+
+def test_where_the_umask_cannot_be_read_writes_stay_private_and_work(tmp_path, monkeypatch):
+    """No /proc (or a filesystem that refuses chmod): the file is written all the same."""
+    import agent.checkpoint as ckpt
+
+    monkeypatch.setattr(ckpt, "umask", lambda: None)
+    ckpt.atomic_write_bytes(tmp_path / "a.json", b"{}")
+    assert (tmp_path / "a.json").read_bytes() == b"{}"
+    assert (tmp_path / "a.json").stat().st_mode & 0o777 == 0o600
+
+    def refuse(*args):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(ckpt, "umask", lambda: 0o022)
+    monkeypatch.setattr(ckpt.os, "fchmod", refuse)
+    ckpt.atomic_write_bytes(tmp_path / "b.json", b"{}")
+    assert (tmp_path / "b.json").read_bytes() == b"{}"

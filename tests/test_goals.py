@@ -212,10 +212,29 @@ def test_the_subset_check_finds_protoges_that_are_not_subsets():
         "looser ball": replace(obj, criteria=(Criterion((0, 1, 2), "l2", 0.06),)),
         # the gripper alone says nothing of where the object is
         "object left free": replace(objgrip, criteria=objgrip.criteria[1:]),
+        # a ball over object and velocities reaches 0.055 along the object alone
+        "wide ball over many dims": replace(
+            goal_space("push", "all"),
+            criteria=(Criterion(tuple(range(3, 6)) + tuple(range(14, 25)), "l2", 0.055),),
+        ),
     }
     for what, space in wrong.items():
         result = check_subset(space, samples=4000)
         assert not result.holds and len(result.states) > 0, what
         coarse = goal_space("push", "obj")
+        assert result.reached > 2000, what
         assert not coarse.success(coarse.achieved(result.states), result.goals).any(), what
         assert space.success(space.achieved(result.states), space.protoge(result.goals)).all(), what
+
+
+def test_the_subset_check_refuses_criteria_that_share_dims():
+    """Sampled one criterion at a time, a shared dim would keep only the last one's sample:
+    a box of 0.03 inside a ball of 0.06 would hide the box's corners at 0.052."""
+    from dataclasses import replace
+
+    from agent.goals import Criterion
+    from agent.protoge_check import check_subset
+
+    both = (Criterion((0, 1, 2), "linf", 0.03), Criterion((0, 1, 2), "l2", 0.06))
+    with pytest.raises(ValueError, match="criteria 0 and 1 both test goal dim 0"):
+        check_subset(replace(goal_space("push", "obj"), criteria=both))
