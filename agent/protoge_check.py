@@ -2,7 +2,7 @@
 
 A Protoge is only worth training on if every state that reaches `protoge(g)` also reaches
 the coarse goal `g`; otherwise success in the fine space says nothing about the env's.
-tests/test_goals.py proves this for the shipped spaces with hypothesis; this is the same
+tests/test_goals.py checks this for the shipped spaces with hypothesis; this is the same
 question asked of any `GoalSpace`, with plain numpy, before a single episode is trained.
 """
 

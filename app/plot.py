@@ -174,8 +174,9 @@ def save_figure(fig: Figure, out: Path, dpi: int) -> None:
     import matplotlib.pyplot as plt
 
     fmt = figure_format(out)
-    # Vector formats stamp the date, and SVG draws random element ids: without both a redrawn
-    # figure of the same runs is the same file, so a committed one changes only with its data.
+    # Vector formats stamp the date, and SVG draws random element ids. With the date left out
+    # and the ids seeded, a redrawn figure of the same runs is the same file, so a committed
+    # one changes only with its data.
     metadata = {"svg": {"Date": None}, "pdf": {"CreationDate": None}}.get(fmt)
     data = io.BytesIO()
     with plt.rc_context({"svg.hashsalt": "protoge"}):
