@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.config import EXECUTION_FIELDS, PRESETS, RELABEL_STRATEGIES, TrainConfig, preset
-from agent.goals import ENVS, default_goal
+from agent.goals import ENVS, default_goal, space_names
 
 #: What a new run is when its flag is left out.
 NEW_RUN: dict[str, Any] = {
@@ -95,8 +95,9 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--goal",
         default=None,
-        help=f"training goal space (obj, objgrip, all, obj-0.03, grip; default {NEW_RUN['goal']} "
-        "where the env has it, else its one space: reach trains in grip)",
+        help="training goal space: "
+        + "; ".join(f"{env} {', '.join(space_names(env))}" for env in ENVS)
+        + f" (default {NEW_RUN['goal']} where the env has it, else its one space)",
     )
     p.add_argument(
         "--relabel", default=None, choices=RELABEL_STRATEGIES, help=f"default {NEW_RUN['relabel']}"

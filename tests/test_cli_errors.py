@@ -11,7 +11,7 @@ import pytest
 import agent.policy
 from agent import checkpoint as ckpt
 from app.cli import main
-from tests.conftest import REPO
+from tests.conftest import REPO, TINY_ARGS
 
 SHIPPED = REPO / "checkpoints" / "push-objgrip-futureactual"
 GROUP = {"env": "push", "goal": "obj", "relabel": "future", "seed": 0, "episodes": 5}
@@ -417,3 +417,41 @@ def test_an_eval_out_that_cannot_be_written_names_that_path_and_keeps_the_result
     assert json.loads(out)["episodes"] == 2  # printed before the write failed: nothing lost
     one_error_line(err, f"({taken})")
     assert list(tmp_path.iterdir()) == [taken]  # and no temp file left beside it
+
+
+def test_the_train_bar_times_only_episodes_that_learn(tmp_path, monkeypatch, capsys):
+    """The warm-up takes no gradient steps and runs far faster: its own bar goes away, and
+    the bar whose rate and time left a user reads starts where learning does. A resumed
+    run that has learned already shows that bar from the start."""
+    import tqdm
+
+    bars = []
+
+    class Bar:
+        def __init__(self, **kwargs):
+            self.kwargs, self.n, self.closed = kwargs, kwargs["initial"], False
+            bars.append(self)
+
+        def update(self, n):
+            self.n += n
+
+        def set_postfix(self, **kwargs):
+            pass
+
+        def close(self):
+            self.closed = True
+
+    monkeypatch.setattr(tqdm, "tqdm", Bar)
+    run = str(tmp_path / "run")
+    tiny = [*TINY_ARGS, "--threads", "1"]
+    assert main(["train", "--env", "reach", "--episodes", "6", "--out", run, *tiny]) == 0
+    warm, learning = bars
+    assert warm.kwargs["desc"].endswith("(warm-up)") and not warm.kwargs["leave"] and warm.closed
+    assert warm.kwargs["initial"] == 0
+    assert learning.kwargs["leave"] and "warm-up" not in learning.kwargs["desc"]
+    assert learning.kwargs["initial"] == 4  # two batches of 2 envs: the warm-up, then the first that learned
+    assert learning.n == 6 and learning.closed
+    bars.clear()
+    assert main(["train", "--resume", run, "--episodes", "8"]) == 0
+    (resumed,) = bars
+    assert "warm-up" not in resumed.kwargs["desc"] and resumed.kwargs["initial"] == 6
