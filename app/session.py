@@ -17,10 +17,9 @@ from typing import Any
 
 import numpy as np
 import viser
-import viser.uplot as uplot
 
 from agent.checkpoint import CheckpointError
-from agent.goals import ENVS, coarse_space_name
+from agent.goals import coarse_space_name
 from agent.policy import Policy, load_policy
 from agent.runstate import policy_stamp
 from app import commands as cmd
@@ -29,28 +28,20 @@ from app.agent_card import agent_card
 from app.belief_layers import BeliefLayers
 from app.compare import CompareView, PairEvaluation, evaluation_table, verdicts
 from app.jobs import Agents, JobManager
-from app.jobs_panel import CURVE_SCALES, JobsPanel
+from app.jobs_panel import JobsPanel
 from app.markdown import escape
-from app.placing import HEIGHT_RANGE, Placement, part_label, part_name
-from app.playback import FPS, SPEED_RANGE, Playback
+from app.placing import Placement, part_label
+from app.playback import FPS, Playback
 from app.recording import Recorded, record
 from app.scene_cache import SceneCache
-from app.simulator import GOAL_STEP, GoalError, Rollout, Simulator
-from app.widgets import finite_number, on_user_update, whole_number
+from app.simulator import GoalError, Rollout, Simulator
+from app.tab_widgets import GOAL_HINT, VALUE_HELP, CompareWidgets, InspectWidgets
+from app.widgets import finite_number
 from scenes.markers import GoalMarkers, GoalRegion
 from scenes.viser_scene import MujocoScene
 
 log = logging.getLogger("protoge.lab")
-MAX_SEED = 2**31 - 1
 WATCH_EVERY_S = 2.0  # how often a watching tab looks for its job's next checkpoint
-GOAL_LIMIT = 100.0  # metres: anything beyond is a typing error, refused before the range check
-
-
-GOAL_HINT = "Click on the table to set a goal."
-VALUE_HELP = (
-    "For the current start state, the agent's value of each goal in the red range: "
-    "V(s0, g) = Q(s0, pi(s0, protoge(g)), protoge(g)). Click the map to set a goal."
-)
 #: The Protoge dims the goal line prints (OBJGRIP's 6 whole; ALL's first 6, then a note).
 GOAL_DIMS_SHOWN = 6
 
@@ -96,10 +87,10 @@ class Session:
         self.rng = np.random.default_rng()
         tabs = client.gui.add_tab_group()
         with tabs.add_tab("Inspect"):
-            self._build_gui()
+            self.ui = InspectWidgets.build(client.gui, self._user, self.enqueue)
         with tabs.add_tab("Compare"):
-            self._build_compare_gui()
-        self.evaluation = PairEvaluation(self.eval_bar, self.closed)
+            self.ui_b = CompareWidgets.build(client.gui, self._user)
+        self.evaluation = PairEvaluation(self.ui_b.eval_bar, self.closed)
         with tabs.add_tab("Train"):
             self.jobs_panel = JobsPanel(
                 client,
@@ -128,103 +119,7 @@ class Session:
         self.worker.start()
         self.jobs_panel.start()
 
-    # -- GUI: callbacks validate and enqueue ----------------------------------
-    def _build_gui(self) -> None:
-        gui = self.client.gui
-        gui.configure_theme(control_width="large")
-        with gui.add_folder("Agent"):
-            self.env_dd = gui.add_dropdown("Env", options=list(ENVS), initial_value="push")
-            self.agent_dd = gui.add_dropdown("Agent", options=["(none)"])
-            self.space_md = gui.add_markdown("Goal space: -")
-            self.card_md = gui.add_markdown("")
-            self.card_curve = gui.add_uplot(
-                data=(np.zeros(1), np.zeros(1)),
-                series=(
-                    uplot.Series(label="episodes"),
-                    uplot.Series(label="test success", stroke="#1f77b4", width=2),
-                ),
-                scales=CURVE_SCALES,
-                title="This agent's training curve (coarse test success)",
-                aspect=2.0,
-                visible=False,
-            )
-        with gui.add_folder("Goal"):
-            self.goal_md = gui.add_markdown("goal: -")  # the goal and its Protoge, kept beside messages
-            self.message = gui.add_markdown(GOAL_HINT)
-            self.goal_vec = gui.add_vector3("Goal (x, y, z)", initial_value=(1.3, 0.75, 0.42), step=GOAL_STEP)
-            # PushAndReach's goal has two targets: this picks the one clicks and Set goal place.
-            self.part_dd = gui.add_dropdown("Place", options=[part_label("object")], visible=False)
-            self.height = gui.add_slider(
-                "Height",
-                min=HEIGHT_RANGE[0],
-                max=HEIGHT_RANGE[1],
-                step=0.01,
-                initial_value=0.0,
-                visible=False,
-            )
-            self.set_goal_btn = gui.add_button("Set goal")
-            self.random_btn = gui.add_button("Random goal")
-            # No min/max: the browser would clamp out-of-range input silently; the command refuses it.
-            self.seed_num = gui.add_number("Start seed", initial_value=0, step=1)
-            self.reset_btn = gui.add_button("Reset start (new seed)")
-        with gui.add_folder("Rollout"):
-            self.play_btn = gui.add_button("Play")
-            self.pause_btn = gui.add_button("Pause")
-            self.step_btn = gui.add_button("Step")
-            self.scrub = gui.add_slider("Step", min=0, max=50, step=1, initial_value=0)
-            self.speed = gui.add_slider(
-                "Speed", min=SPEED_RANGE[0], max=SPEED_RANGE[1], step=0.1, initial_value=1.0
-            )
-            self.result = gui.add_markdown("Result: no rollout yet")
-            self.export_btn = gui.add_button("Export rollout (HTML + .viser)")
-        with gui.add_folder("Value map", expand_by_default=False):
-            self.value_cb = gui.add_checkbox("Show the critic's value map", initial_value=False)
-            self.value_md = gui.add_markdown(VALUE_HELP)
-            self.success_btn = gui.add_button("Success map: real rollouts to a 5x5 grid of goals")
-            self.success_bar = gui.add_progress_bar(0.0, visible=False)
-
-        on_user_update(self.env_dd, lambda v: self._user(lambda: cmd.LoadEnv(_env_name(v))))
-        on_user_update(self.agent_dd, lambda v: self._user(lambda: cmd.LoadAgent(str(v))))
-        on_user_update(
-            self.seed_num, lambda v: self._user(lambda: cmd.Reset(whole_number(v, "Start seed", 0, MAX_SEED)))
-        )
-        on_user_update(
-            self.height,
-            lambda v: self._user(lambda: cmd.SetHeight(finite_number(v, "Height", *HEIGHT_RANGE))),
-        )
-        on_user_update(self.part_dd, lambda v: self._user(lambda: cmd.SetGoalPart(part_name(v))))
-        on_user_update(self.scrub, lambda v: self._user(lambda: cmd.Seek(whole_number(v, "Step", 0, 50))))
-        on_user_update(
-            self.speed, lambda v: self._user(lambda: cmd.SetSpeed(finite_number(v, "Speed", *SPEED_RANGE)))
-        )
-        on_user_update(self.value_cb, lambda v: self.enqueue(cmd.ShowValueMap(bool(v))))
-        self.set_goal_btn.on_click(lambda _: self._user(lambda: cmd.SetGoal(self._typed_goal())))
-        self.random_btn.on_click(lambda _: self.enqueue(cmd.RandomGoal()))
-        self.reset_btn.on_click(lambda _: self.enqueue(cmd.Reset(None)))
-        self.play_btn.on_click(lambda _: self.enqueue(cmd.Play()))
-        self.pause_btn.on_click(lambda _: self.enqueue(cmd.Pause()))
-        self.step_btn.on_click(lambda _: self.enqueue(cmd.Step()))
-        self.export_btn.on_click(lambda _: self.enqueue(cmd.Export()))
-        self.success_btn.on_click(lambda _: self.enqueue(cmd.SuccessMap()))
-
-    def _build_compare_gui(self) -> None:
-        gui = self.client.gui
-        gui.add_markdown(
-            "Pick a second agent of the same env: it plays from the same start to the same goal "
-            "in a copy of the scene beside the first (A: the Inspect tab's agent, B: this one)."
-        )
-        self.agent_b_dd = gui.add_dropdown("Agent B", options=["(none)"])
-        self.eval_n = gui.add_number("Episodes", initial_value=50, step=1)  # 1-1000, checked on Evaluate
-        self.eval_btn = gui.add_button("Evaluate A and B")
-        self.eval_bar = gui.add_progress_bar(0.0, visible=False)
-        self.eval_md = gui.add_markdown(
-            "Evaluate plays both agents on the same episodes, drawn as the env draws them."
-        )
-        on_user_update(self.agent_b_dd, lambda v: self._user(lambda: cmd.SetAgentB(str(v))))
-        self.eval_btn.on_click(
-            lambda _: self._user(lambda: cmd.Evaluate(whole_number(self.eval_n.value, "Episodes", 1, 1000)))
-        )
-
+    # -- GUI: callbacks validate and enqueue (`app.tab_widgets`) --------------
     def _user(self, build) -> None:
         """Build a command from widget values; a bad value is refused here, with its reason."""
         try:
@@ -232,14 +127,8 @@ class Session:
         except (ValueError, TypeError) as e:
             self.show_message(f"**Refused:** {escape(str(e))}")
 
-    def _typed_goal(self) -> np.ndarray:
-        value = self.goal_vec.value
-        if not isinstance(value, tuple | list) or len(value) != 3:
-            raise ValueError(f"Goal must be three numbers, got {value!r}")
-        return np.array([finite_number(v, "Goal", -GOAL_LIMIT, GOAL_LIMIT) for v in value])
-
     def show_message(self, text: str) -> None:
-        self.message.content = text
+        self.ui.message.content = text
 
     def enqueue(self, command: cmd.Command) -> None:
         self.commands.put(command)
@@ -355,56 +244,56 @@ class Session:
         # The old env's agent goes first, so the start state is set with no agent and the
         # value map (when shown) is drawn once, for the new agent, not once per step here.
         self.policy, self.agent_name = None, None
-        self.env_dd.value = c.env  # the server's own assignment: not a user event
+        self.ui.env_dd.value = c.env  # the server's own assignment: not a user event
         parts = self.sim.coarse.parts
-        self.part_dd.options = [part_label(p.name) for p in parts]
-        self.part_dd.visible = len(parts) > 1
+        self.ui.part_dd.options = [part_label(p.name) for p in parts]
+        self.ui.part_dd.visible = len(parts) > 1
         self._place(self.sim.coarse.lead.name)
         names = self.agents.names(c.env)
-        self.agent_dd.options = names or ["(none)"]
-        self.agent_b_dd.options = ["(none)", *names]
-        self.agent_b_dd.value = "(none)"
+        self.ui.agent_dd.options = names or ["(none)"]
+        self.ui_b.agent_b_dd.options = ["(none)", *names]
+        self.ui_b.agent_b_dd.value = "(none)"
         chosen = c.agent if c.agent in names else (self.agents.default_agent(c.env) or "(none)")
-        self.agent_dd.value = chosen
+        self.ui.agent_dd.value = chosen
         self._reset(self.start_seed, force=True)
         self._load_agent(chosen)
 
     def _show_card(self, name: str, policy: Policy) -> None:
         card = agent_card(name, self.agents.path(name), policy.meta)
-        self.card_md.content = card.markdown
-        self.card_curve.visible = len(card.episodes) > 0
+        self.ui.card_md.content = card.markdown
+        self.ui.card_curve.visible = len(card.episodes) > 0
         if len(card.episodes):
-            self.card_curve.data = (card.episodes, card.success)
+            self.ui.card_curve.data = (card.episodes, card.success)
 
     def _refresh_agents(self) -> None:
         if self.sim is not None:
             names = self.agents.names(self.sim.env_name)
-            if names and set(names) != set(self.agent_dd.options):
-                current, current_b = self.agent_dd.value, self.agent_b_dd.value
-                self.agent_dd.options = names
-                self.agent_b_dd.options = ["(none)", *names]
+            if names and set(names) != set(self.ui.agent_dd.options):
+                current, current_b = self.ui.agent_dd.value, self.ui_b.agent_b_dd.value
+                self.ui.agent_dd.options = names
+                self.ui_b.agent_b_dd.options = ["(none)", *names]
                 if current in names:
-                    self.agent_dd.value = current
-                self.agent_b_dd.value = current_b if current_b in names else "(none)"
+                    self.ui.agent_dd.value = current
+                self.ui_b.agent_b_dd.value = current_b if current_b in names else "(none)"
 
     def _load_agent(self, name: str) -> None:
         if name == self.agent_name and self.policy is not None:
             return
         self.policy, self.agent_name = None, None
         if name == "(none)":
-            self.space_md.content = "Goal space: no trained agent for this env; train one in Jobs."
+            self.ui.space_md.content = "Goal space: no trained agent for this env; train one in Jobs."
             return
         policy = load_policy(self.agents.path(name))
         if self.sim is not None and policy.env != self.sim.env_name:
             raise ValueError(f"agent {name} was trained on {policy.env}")
         self.policy, self.agent_name = policy, name
-        self.agent_dd.value = name
+        self.ui.agent_dd.value = name
         if self.compare is not None:
             self.compare.rename_a(name)
         self._forget_rollout()
         space = policy.space
         label = space.label() + ("" if space.name != coarse_space_name(space.env) else " (native)")
-        self.space_md.content = (
+        self.ui.space_md.content = (
             f"Goal space: **{escape(label)}**, relabel {escape(str(policy.meta.get('relabel', '?')))}"
         )
         self._show_card(name, policy)
@@ -417,14 +306,14 @@ class Session:
         assert self.sim is not None
         if seed is None:
             seed, force = int(self.rng.integers(0, 1_000_000)), True
-            self.seed_num.value = seed
+            self.ui.seed_num.value = seed
         elif seed == self.sim.seed and not force:
             return
         self.sim.reset(seed)
         self.start_seed = seed
         self._sync_height()  # the env drew a new goal
         self._forget_rollout()
-        self.result.content = f"Result: no rollout yet (start seed {seed})"
+        self.ui.result.content = f"Result: no rollout yet (start seed {seed})"
         self._show_goal()
         self._refresh_value_map()
 
@@ -440,13 +329,13 @@ class Session:
         """Clicks and Set goal now place `part`; the outline and the Height slider follow it."""
         assert self.sim is not None
         self.placement = placed = Placement.of(self.sim.coarse, self.sim.low, self.sim.high, part)
-        self.part_dd.value = placed.label
-        self.height.visible = placed.in_air
+        self.ui.part_dd.value = placed.label
+        self.ui.height.visible = placed.in_air
         # the object's start square belongs with its target only
         self.region.show(placed.low, placed.high, self.sim.start_region if self._placing_lead() else None)
-        self.height.max = max(placed.height_range[1], 0.01)
+        self.ui.height.max = max(placed.height_range[1], 0.01)
         self._sync_height()
-        self.goal_vec.value = tuple(float(v) for v in placed.point(self.sim.goal))
+        self.ui.goal_vec.value = tuple(float(v) for v in placed.point(self.sim.goal))
         self._refresh_value_map()
 
     def _sync_height(self) -> None:
@@ -455,7 +344,7 @@ class Session:
         assert self.sim is not None and self.placement is not None
         placed = self.placement
         self.click_height = placed.height_of(self.sim.goal) if placed.in_air else 0.0
-        self.height.value = round(self.click_height, 2)
+        self.ui.height.value = round(self.click_height, 2)
         self.region.show_height(self.click_height)
 
     def _set_goal_part(self, c: cmd.SetGoalPart) -> None:
@@ -492,7 +381,7 @@ class Session:
             self._refresh_value_map()  # its goals keep the goal's other part (PushAndReach)
         self._forget_rollout()
         self.show_message(GOAL_HINT)  # a refusal before this goal is no longer news
-        self.result.content = "Result: goal changed; press Play"
+        self.ui.result.content = "Result: goal changed; press Play"
         self._show_goal()
 
     def _forget_rollout(self) -> None:
@@ -504,14 +393,14 @@ class Session:
             markers.show_path(None)
             markers.show_achieved(None)
         self.playback.clear()
-        self.scrub.value = 0
+        self.ui.scrub.value = 0
         if self.sim is not None and self.mj_scene is not None:
             self._set_poses(self.sim.start_poses())
 
     def _show_goal(self) -> None:
         assert self.sim is not None
         goal = self.sim.goal
-        self.goal_vec.value = tuple(float(v) for v in self.placement.point(goal))
+        self.ui.goal_vec.value = tuple(float(v) for v in self.placement.point(goal))
         space = self.policy.space if self.policy else self.sim.coarse
         fine = space.protoge(goal)
         self.markers.show_goal(space, self.sim.coarse, goal, fine)
@@ -524,7 +413,7 @@ class Session:
             text += f" → Protoge ({space.label()}) " + np.array2string(shown, precision=3)
             if fine.shape[0] > len(shown):
                 text += f" … ({fine.shape[0]} dims; the scene draws the rest)"
-        self.goal_md.content = text
+        self.ui.goal_md.content = text
 
     def _play(self) -> None:
         if self.policy is None:
@@ -563,7 +452,7 @@ class Session:
             return
         self._set_poses(r.poses[k], None if rb is None else rb.poses[k])
         self.markers.show_achieved(r.object_path[k])
-        self.scrub.value = k
+        self.ui.scrub.value = k
         last = len(r.success) - 1
         text = f"Step {k}/{last}: goal {'reached' if r.success[k] else 'not reached'}"
         if k == last:
@@ -571,7 +460,7 @@ class Session:
         if rb is not None and self.compare is not None:
             self.compare.markers.show_achieved(rb.object_path[k])
             text = verdicts(r, rb, k)
-        self.result.content = text
+        self.ui.result.content = text
 
     def _tick(self, c: cmd.Tick) -> None:
         """Between commands: move playback on, and the headlight to the latest view."""
@@ -649,13 +538,13 @@ class Session:
         """Ground truth for the value map: where the agent really gets, from this start."""
         if self.policy is None or self.sim is None:
             raise ValueError("pick an agent first")
-        self.success_bar.visible, self.success_bar.value = True, 0.0
-        self.value_md.content = self.layers.show_successes(
+        self.ui.success_bar.visible, self.ui.success_bar.value = True, 0.0
+        self.ui.value_md.content = self.layers.show_successes(
             self.policy,
             self.sim,
             self._layer_height(),
             self.start_seed,
-            progress=lambda f: setattr(self.success_bar, "value", 100.0 * f),
+            progress=lambda f: setattr(self.ui.success_bar, "value", 100.0 * f),
         )
         self._set_poses(self.sim.start_poses())  # the rollouts moved the bodies' data, not the view
 
@@ -667,15 +556,17 @@ class Session:
         """The start, agent or height changed: both maps were for the old one."""
         self.layers.clear()
         if not self.value_shown or self.sim is None:
-            self.value_md.content = VALUE_HELP  # no map shown: no legend of one
+            self.ui.value_md.content = VALUE_HELP  # no map shown: no legend of one
             return
         if self.policy is None or self.policy.critic is None:
-            self.value_md.content = "No value map: no agent, or its checkpoint holds no critic."
+            self.ui.value_md.content = "No value map: no agent, or its checkpoint holds no critic."
             return
         if not self._placing_lead():  # the map is of the object's targets; a click moves another part
-            self.value_md.content = "The value map is of the object target: choose it in *Place* to see it."
+            self.ui.value_md.content = (
+                "The value map is of the object target: choose it in *Place* to see it."
+            )
             return
-        self.value_md.content = self.layers.show_values(
+        self.ui.value_md.content = self.layers.show_values(
             self.policy, self.sim, self._layer_height(), self.start_seed
         )
 
@@ -686,10 +577,10 @@ class Session:
             self.compare.remove()
         self.compare, self.policy_b, self.name_b, self.rollout_b = None, None, None, None
         if name == "(none)" or self.sim is None:
-            self.agent_b_dd.value = "(none)"
+            self.ui_b.agent_b_dd.value = "(none)"
             if compared:  # the verdict line named B
                 self._forget_rollout()
-                self.result.content = "Result: comparison stopped; press Play"
+                self.ui.result.content = "Result: comparison stopped; press Play"
             self.client.camera.position, self.client.camera.look_at = (
                 views.DEFAULT["position"],
                 views.DEFAULT["look_at"],
@@ -699,14 +590,14 @@ class Session:
         if policy.env != self.sim.env_name:
             raise ValueError(f"agent {name} was trained on {policy.env}, the scene is {self.sim.env_name}")
         self.policy_b, self.name_b = policy, name
-        self.agent_b_dd.value = name
+        self.ui_b.agent_b_dd.value = name
         self.compare = CompareView(
             self.client.scene, self.scenes.get(self.sim.env_name), str(self.agent_name), name
         )
         self.client.camera.position = views.SIDE_BY_SIDE["position"]
         self.client.camera.look_at = views.SIDE_BY_SIDE["look_at"]
         self._forget_rollout()
-        self.result.content = "Result: comparing; press Play"
+        self.ui.result.content = "Result: comparing; press Play"
         self._show_goal()
 
     def _evaluate(self, episodes: int) -> None:
@@ -721,14 +612,14 @@ class Session:
             episodes,
             seed,
             done=lambda ra, rb: self.enqueue(cmd.EvaluationDone(name_a, name_b, ra, rb, seed)),
-            failed=lambda why: setattr(self.eval_md, "content", f"**Error:** {escape(why)}"),
+            failed=lambda why: setattr(self.ui_b.eval_md, "content", f"**Error:** {escape(why)}"),
         )
-        self.eval_md.content = (
+        self.ui_b.eval_md.content = (
             f"Evaluating A and B on {episodes} episodes (seeds {seed}..{seed + episodes - 1})..."
         )
 
     def _evaluation_done(self, c: cmd.EvaluationDone) -> None:
-        self.eval_md.content = evaluation_table(c.name_a, c.name_b, c.result_a, c.result_b, c.seed)
+        self.ui_b.eval_md.content = evaluation_table(c.name_a, c.name_b, c.result_a, c.result_b, c.seed)
         self.last_evaluation = (c.result_a, c.result_b)
 
     def close(self) -> None:
@@ -736,9 +627,3 @@ class Session:
         self.jobs_panel.close()
         if self.worker.is_alive():
             self.worker.join(timeout=30)  # it closes the simulator as it exits
-
-
-def _env_name(value: Any) -> str:
-    if value not in ENVS:
-        raise ValueError(f"unknown env {value!r}; valid envs: {', '.join(ENVS)}")
-    return str(value)

@@ -196,16 +196,16 @@ def test_server_assignments_do_not_retrigger_handlers_the_env_switch_loop(lab):
     try:
         s.wait_idle()
         seen = []
-        on_user_update(s.env_dd, seen.append)
+        on_user_update(s.ui.env_dd, seen.append)
         for _ in range(20):  # the worker sets the dropdown on every env load
             s.enqueue(cmd.LoadEnv("reach"))
             s.enqueue(cmd.LoadEnv("push"))
         s.wait_idle(timeout=120)
         assert seen == [] and s.commands.unfinished_tasks == 0
-        assert s.sim.env_name == "push" and s.env_dd.value == "push"
+        assert s.sim.env_name == "push" and s.ui.env_dd.value == "push"
         # A browser's change is a user event, with its client.
-        for cb in s.env_dd._impl.update_cb:
-            cb(SimpleNamespace(client=object(), target=s.env_dd))
+        for cb in s.ui.env_dd._impl.update_cb:
+            cb(SimpleNamespace(client=object(), target=s.ui.env_dd))
         assert seen == ["push"]
     finally:
         s.close()
@@ -253,12 +253,12 @@ def test_random_gui_values_never_break_a_tab(shared_tab, values):
     """Whatever a raw client sends to any widget, the tab keeps answering."""
     s = shared_tab
     handles = {
-        "env": s.env_dd,
-        "agent": s.agent_dd,
-        "seed": s.seed_num,
-        "scrub": s.scrub,
-        "speed": s.speed,
-        "goal": s.goal_vec,
+        "env": s.ui.env_dd,
+        "agent": s.ui.agent_dd,
+        "seed": s.ui.seed_num,
+        "scrub": s.ui.scrub,
+        "speed": s.ui.speed,
+        "goal": s.ui.goal_vec,
     }
     for widget, value in values:
         if widget == "click":
@@ -270,8 +270,8 @@ def test_random_gui_values_never_break_a_tab(shared_tab, values):
         for cb in handle._impl.update_cb:
             cb(SimpleNamespace(client=object(), target=handle))
         if widget == "goal":
-            for cb in s.set_goal_btn._impl.update_cb:
-                cb(SimpleNamespace(client=object(), target=s.set_goal_btn))
+            for cb in s.ui.set_goal_btn._impl.update_cb:
+                cb(SimpleNamespace(client=object(), target=s.ui.set_goal_btn))
     s.wait_idle(timeout=60)
     assert s.worker.is_alive()
     # It still does what it is asked: this env and agent, this goal, this speed, a rollout.

@@ -43,7 +43,7 @@ def test_session_starts_on_the_default_agent(lab):
     try:
         assert s.sim.env_name == "push" and s.agent_name == "push-objgrip-futureactual"
         assert s.policy.env == "push" and s.policy.space.name == "objgrip"
-        assert "OBJGRIP" in s.space_md.content
+        assert "OBJGRIP" in s.ui.space_md.content
         assert len(s.mj_scene.frames) == len(lab.scenes.get("push").bodies)
         assert s.mj_scene.headlight is not None  # Fetch keeps MuJoCo's headlight on
         s.client.camera.move((1.3, 2.0, 0.5), (1.3, 0.75, 0.5))  # the user orbits to the side
@@ -64,24 +64,24 @@ def test_set_goal_roll_out_and_refuse_bad_goals(lab):
         np.testing.assert_allclose(s.markers.ghost.position, s.sim.goal + [0, 0, 0.05])
         s.enqueue(cmd.SetGoal(np.array([3.0, 0.75, s.sim.low[2]])))  # off the table
         s.wait_idle()
-        assert "Refused" in s.message.content and "outside" in s.message.content
+        assert "Refused" in s.ui.message.content and "outside" in s.ui.message.content
         np.testing.assert_allclose(s.sim.goal, [1.3, 0.75, s.sim.low[2]])  # the old goal stays
         # Push's z is the table's 0.4249: the widget's two decimals (0.42) mean it, 0.44 does not.
         s.enqueue(cmd.SetGoal(np.array([1.35, 0.75, round(s.sim.low[2], 2)])))
         s.wait_idle()
-        assert s.sim.goal[2] == s.sim.low[2] and s.sim.goal[0] == 1.35, s.message.content
+        assert s.sim.goal[2] == s.sim.low[2] and s.sim.goal[0] == 1.35, s.ui.message.content
         s.enqueue(cmd.SetGoal(np.array([1.3, 0.75, 0.44])))
         s.wait_idle()
-        assert "Refused" in s.message.content and "goal z=0.440 is outside" in s.message.content
+        assert "Refused" in s.ui.message.content and "goal z=0.440 is outside" in s.ui.message.content
         s.enqueue(cmd.SetGoal(np.array([1.3, 0.75, s.sim.low[2]])))
         s.wait_idle()
         s.enqueue(cmd.SetSpeed(4.0))
         s.enqueue(cmd.Play())
         s.wait_idle()
         assert s.rollout is not None and s.rollout.poses.shape[0] == 51
-        assert wait_for(lambda: "Final:" in s.result.content, timeout=30)
+        assert wait_for(lambda: "Final:" in s.ui.result.content, timeout=30)
         final = "success" if s.rollout.final_success else "failure"
-        assert final in s.result.content
+        assert final in s.ui.result.content
         s.enqueue(cmd.Reset(42))
         s.wait_idle()
         assert s.sim.seed == 42 and s.rollout is None
@@ -101,15 +101,15 @@ def test_scene_click_sets_a_goal_on_the_table(lab):
         np.testing.assert_allclose(s.sim.goal, [1.3, 0.75, z])
         s._on_scene_click(SimpleNamespace(ray_origin=(1.3, 0.75, 2.0), ray_direction=(0.0, 0.0, 1.0)))
         s.wait_idle()
-        assert "Refused" in s.message.content and "sky" in s.message.content
+        assert "Refused" in s.ui.message.content and "sky" in s.ui.message.content
         s.enqueue(cmd.SetGoal(np.array([1.3, 0.75, z])))
         # Just above the horizon the ray meets the table's plane kilometres away: the sky, too.
         s._on_scene_click(SimpleNamespace(ray_origin=(0.0, 0.75, 2.0), ray_direction=(1.0, 0.0, -0.001)))
         s.wait_idle()
-        assert "sky" in s.message.content and s.sim.goal[0] == 1.3
+        assert "sky" in s.ui.message.content and s.sim.goal[0] == 1.3
         s.enqueue(cmd.Step())  # no rollout yet: say what to do
         s.wait_idle()
-        assert "no rollout to step through yet: press Play" in s.message.content
+        assert "no rollout to step through yet: press Play" in s.ui.message.content
     finally:
         s.close()
 
@@ -216,8 +216,8 @@ def test_jobs_panel_launches_from_the_gui_and_lists_the_new_agent(lab):
         assert panel.goal.value == "grip"
         panel.episodes.value = 10**9
         panel._launch()
-        assert "Refused" in s.message.content and "episodes" in s.message.content
-        assert panel.note.content == s.message.content  # said where the button was pressed, too
+        assert "Refused" in s.ui.message.content and "episodes" in s.ui.message.content
+        assert panel.note.content == s.ui.message.content  # said where the button was pressed, too
         panel.episodes.value = 2
         panel.preset.value = "cpu"
         spec = panel.spec()
@@ -244,11 +244,14 @@ def test_jobs_panel_launches_from_the_gui_and_lists_the_new_agent(lab):
         n = train_config(launched[0]).n_envs
         assert launched[0].episodes == n  # whole batches
         assert f"Started job **reach-job**: {n} episodes (whole batches of its envs; 3 asked)" in (
-            s.message.content
+            s.ui.message.content
         )
         panel.episodes.value = 0  # the field no longer clamps in the browser: the launch refuses
         panel._launch()
-        assert "**Refused:** episodes must be in \\[1, " in s.message.content and "got 0" in s.message.content
+        assert (
+            "**Refused:** episodes must be in \\[1, " in s.ui.message.content
+            and "got 0" in s.ui.message.content
+        )
         panel.episodes.value = 3
         panel.kind.value = "transfer"
         panel._kind_changed()
@@ -259,7 +262,7 @@ def test_jobs_panel_launches_from_the_gui_and_lists_the_new_agent(lab):
         panel._refresh_sources()
         assert list(panel.source.options) == ["(none)"]
         panel._launch()
-        assert "Refused" in s.message.content and "choose a trained Push agent" in s.message.content
+        assert "Refused" in s.ui.message.content and "choose a trained Push agent" in s.ui.message.content
         panel.kind.value = "train"
         panel._kind_changed()
         assert (  # back to the env the train form had (reach), not a default
@@ -390,7 +393,7 @@ def test_a_corrupt_agent_is_refused_and_the_tab_keeps_working(lab, tiny_checkpoi
     try:
         s.enqueue(cmd.LoadAgent("runs/broken"))
         s.wait_idle()
-        message = s.message.content
+        message = s.ui.message.content
         assert message.startswith("**Refused:** ") and "contents do not match the SHA-256" in message
         assert escape(str(weights.resolve())) in message, message  # file-derived text is inert
         s.enqueue(cmd.LoadAgent("push-objgrip-futureactual"))
@@ -422,8 +425,8 @@ def test_goal_region_is_drawn_where_clicks_are_accepted(lab):
         for x, ok in ((x_in, True), (x_out, False)):
             s._on_scene_click(SimpleNamespace(ray_origin=(x, 0.75, 2.0), ray_direction=(0.0, 0.0, -1.0)))
             s.wait_idle()
-            assert ok == ("Refused" not in s.message.content), s.message.content
-        assert "outside" in s.message.content and f"{s.sim.high[0]:.3f}" in s.message.content
+            assert ok == ("Refused" not in s.ui.message.content), s.ui.message.content
+        assert "outside" in s.ui.message.content and f"{s.sim.high[0]:.3f}" in s.ui.message.content
         s.enqueue(cmd.LoadEnv("pickandplace"))
         s.enqueue(cmd.SetHeight(0.3))
         s.wait_idle()
@@ -453,16 +456,16 @@ def test_pushandreach_clicks_place_the_box_or_the_gripper_target_as_chosen(lab):
     try:
         s.enqueue(cmd.LoadEnv("pushandreach"))
         s.wait_idle()
-        assert s.part_dd.visible and list(s.part_dd.options) == ["object target", "gripper target"]
-        assert not s.height.visible  # the box target sits on the table
+        assert s.ui.part_dd.visible and list(s.ui.part_dd.options) == ["object target", "gripper target"]
+        assert not s.ui.height.visible  # the box target sits on the table
         box, grip = s.sim.goal[:3].copy(), s.sim.goal[3:].copy()
         grip_floor = s.sim.low[5]
-        for cb in s.part_dd._impl.update_cb:  # the user picks the gripper target
-            s.part_dd._impl.value = "gripper target"
-            cb(SimpleNamespace(client=object(), target=s.part_dd))
+        for cb in s.ui.part_dd._impl.update_cb:  # the user picks the gripper target
+            s.ui.part_dd._impl.value = "gripper target"
+            cb(SimpleNamespace(client=object(), target=s.ui.part_dd))
         s.wait_idle()
-        assert s.height.visible and s.click_height == pytest.approx(grip[2] - grip_floor)
-        np.testing.assert_allclose(s.goal_vec.value, grip)  # the typed goal shows the part placed
+        assert s.ui.height.visible and s.click_height == pytest.approx(grip[2] - grip_floor)
+        np.testing.assert_allclose(s.ui.goal_vec.value, grip)  # the typed goal shows the part placed
         s._on_scene_click(SimpleNamespace(ray_origin=(1.3, 0.8, 2.0), ray_direction=down))
         s.wait_idle()
         np.testing.assert_allclose(s.sim.goal, [*box, 1.3, 0.8, grip[2]])  # the box target stays
@@ -472,30 +475,32 @@ def test_pushandreach_clicks_place_the_box_or_the_gripper_target_as_chosen(lab):
         np.testing.assert_allclose(s.sim.goal, [*box, 1.32, 0.78, grip_floor + 0.2])
         s.enqueue(cmd.SetGoal(np.array([1.32, 0.78, 2.0])))  # above the gripper target's range
         s.wait_idle()
-        assert "Refused" in s.message.content and "outside" in s.message.content
-        assert s.height.max == pytest.approx(0.3)  # the slider spans the gripper range's 0.3 m
+        assert "Refused" in s.ui.message.content and "outside" in s.ui.message.content
+        assert s.ui.height.max == pytest.approx(0.3)  # the slider spans the gripper range's 0.3 m
         s.enqueue(cmd.SetHeight(0.4))  # above its top: refused, the plane stays where it was
         s.wait_idle()
-        assert "Height must be in \\[0, 0.30\\]" in s.message.content and s.click_height == pytest.approx(0.1)
+        assert "Height must be in \\[0, 0.30\\]" in s.ui.message.content and s.click_height == pytest.approx(
+            0.1
+        )
         s.enqueue(cmd.SetGoalPart("object"))
         s._on_scene_click(SimpleNamespace(ray_origin=(1.25, 0.7, 2.0), ray_direction=down))
         s.wait_idle()
         np.testing.assert_allclose(s.sim.goal, [1.25, 0.7, s.sim.low[2], 1.32, 0.78, grip_floor + 0.2])
-        assert not s.height.visible
+        assert not s.ui.height.visible
         s.enqueue(cmd.SetGoalPart("fingers"))
         s.wait_idle()
-        assert "Refused" in s.message.content and "no fingers part" in s.message.content
+        assert "Refused" in s.ui.message.content and "no fingers part" in s.ui.message.content
         # No height carries over to the next env: Reach's slider spans its own 0.3 m and starts at
         # its goal's height, so a click in the middle of the range lands inside it.
         s.enqueue(cmd.SetGoalPart("gripper"))
         s.enqueue(cmd.SetHeight(0.29))
         s.enqueue(cmd.LoadEnv("reach"))
         s.wait_idle()
-        assert s.height.visible and s.height.max == pytest.approx(0.3)
+        assert s.ui.height.visible and s.ui.height.max == pytest.approx(0.3)
         assert s.click_height == pytest.approx(s.sim.goal[2] - s.sim.low[2])
         s._on_scene_click(SimpleNamespace(ray_origin=(1.34, 0.75, 2.0), ray_direction=down))
         s.wait_idle()
-        assert "Refused" not in s.message.content and s.sim.goal[:2] == pytest.approx([1.34, 0.75])
+        assert "Refused" not in s.ui.message.content and s.sim.goal[:2] == pytest.approx([1.34, 0.75])
     finally:
         s.close()
 
@@ -511,18 +516,18 @@ def test_a_new_goal_shows_the_start_state_and_keeps_its_readout_beside_messages(
         s.enqueue(cmd.RandomGoal())
         s.wait_idle()
         # Without a rollout the scene is the start of this seed, not the old episode's end.
-        assert s.rollout is None and not s.markers.achieved.visible and s.scrub.value == 0
+        assert s.rollout is None and not s.markers.achieved.visible and s.ui.scrub.value == 0
         start = s.sim.start_poses()
         for frame, pose in zip(s.mj_scene.frames, start, strict=True):
             np.testing.assert_allclose(frame.position, pose[:3])
-        goal_text = s.goal_md.content
+        goal_text = s.ui.goal_md.content
         assert goal_text.startswith("goal [") and "Protoge (OBJGRIP)" in goal_text
         s.enqueue(cmd.SetGoal(np.array([9.0, 0.8, s.sim.low[2]])))  # refused
         s.wait_idle()
-        assert "Refused" in s.message.content and s.goal_md.content == goal_text  # the goal still shown
+        assert "Refused" in s.ui.message.content and s.ui.goal_md.content == goal_text  # the goal still shown
         s.enqueue(cmd.SetGoal(np.array([1.3, 0.8, s.sim.low[2]])))
         s.wait_idle()
-        assert "Refused" not in s.message.content  # a good goal clears the old refusal
+        assert "Refused" not in s.ui.message.content  # a good goal clears the old refusal
         s.enqueue(cmd.LoadEnv("pushandreach"))  # another env: no dot left at the old one's place
         s.wait_idle()
         assert not s.markers.achieved.visible
@@ -562,9 +567,9 @@ def test_compare_two_agents_side_by_side_and_evaluate_both(lab):
         assert s.compare is not None and s.rollout_b is not None
         np.testing.assert_array_equal(s.rollout_b.poses, s.rollout.poses)  # same start seed and goal
         np.testing.assert_allclose(s.compare.frame.position, (0.0, 1.6, 0.0))
-        assert wait_for(lambda: "Final:" in s.result.content, 30)
+        assert wait_for(lambda: "Final:" in s.ui.result.content, 30)
         word = "success" if s.rollout.final_success else "failure"
-        assert f"A {word} · B {word}" in s.result.content
+        assert f"A {word} · B {word}" in s.ui.result.content
         assert "B: push-objgrip-futureactual" in s.compare.label_b.text
         # Agent A changed in Inspect while comparing: the label names the agent now playing.
         shutil.copytree(
@@ -578,14 +583,14 @@ def test_compare_two_agents_side_by_side_and_evaluate_both(lab):
         assert wait_for(lambda: s.last_evaluation is not None, 60)
         ra, rb = s.last_evaluation
         assert ra == rb and ra["episodes"] == 4
-        assert s.eval_bar.value == 100.0 and f"{ra['success_rate']:.2f}" in s.eval_md.content
+        assert s.ui_b.eval_bar.value == 100.0 and f"{ra['success_rate']:.2f}" in s.ui_b.eval_md.content
         s.enqueue(cmd.SetAgentB("(none)"))
         s.wait_idle()
         assert s.compare is None and s.rollout_b is None
-        assert s.result.content == "Result: comparison stopped; press Play"  # no verdict naming B
+        assert s.ui.result.content == "Result: comparison stopped; press Play"  # no verdict naming B
         s.enqueue(cmd.SetAgentB("pushandreach-all-futureactual"))  # another env's agent
         s.wait_idle()
-        assert "Refused" in s.message.content and s.compare is None
+        assert "Refused" in s.ui.message.content and s.compare is None
     finally:
         s.close()
 
@@ -597,7 +602,7 @@ def test_value_map_layer_follows_the_start_and_agent(lab):
         s.wait_idle()
         assert s.layers.value_layer is not None and s.layers.value_map.values.shape == (24, 24)
         first = s.layers.value_map.values.copy()
-        assert "steps to success" in s.value_md.content
+        assert "steps to success" in s.ui.value_md.content
         s.enqueue(cmd.Reset(9))  # a new start state: recomputed
         s.wait_idle()
         assert s.layers.value_layer is not None and not np.array_equal(s.layers.value_map.values, first)
@@ -613,7 +618,7 @@ def test_export_offers_the_rollout_as_html_and_viser_files(lab, capsys):
     try:
         s.enqueue(cmd.Export())
         s.wait_idle()
-        assert "play a rollout first" in s.message.content
+        assert "play a rollout first" in s.ui.message.content
         s.enqueue(cmd.SetAgentB("push-objgrip-futureactual"))
         s.enqueue(cmd.Play())
         s.enqueue(cmd.Export())
@@ -682,10 +687,10 @@ def test_an_exported_rollout_states_its_verdict_in_the_coarse_space():
 def test_the_agent_card_shows_what_the_agent_is(lab):
     s = session(lab)
     try:
-        card = s.card_md.content
+        card = s.ui.card_md.content
         assert "push-objgrip-futureactual" in card and "OBJGRIP-fa" in card
         assert "relabel futureactual" in card and "preset cpu" in card and "trained 2 episodes" in card
-        assert s.card_curve.visible  # the tiny agent's metrics.jsonl holds its evaluations
+        assert s.ui.card_curve.visible  # the tiny agent's metrics.jsonl holds its evaluations
     finally:
         s.close()
 
@@ -737,9 +742,9 @@ def test_watch_a_job_learn_loads_each_new_checkpoint(lab):
         ckpt_meta = lab.runs_dir / name / "checkpoint" / "meta.json"
         assert wait_for(lambda: ckpt_meta.exists(), 60)
         assert wait_for(lambda: s.agent_name == f"runs/{name}" and s.rollout is not None, 30), (
-            s.message.content
+            s.ui.message.content
         )
-        assert s.sim.env_name == "reach" and "Watching" in s.message.content
+        assert s.sim.env_name == "reach" and "Watching" in s.ui.message.content
         mark = s.jobs_panel._mark  # the curve marks the checkpoint shown
         assert mark[0] == name and mark[1] > 0
         # The job writes its next checkpoint: the tab loads it by itself, and the mark follows.
@@ -767,7 +772,7 @@ def test_the_cancel_button_answers_at_once_and_the_job_records_cancelled(lab):
         for cb in panel.cancel_btn._impl.update_cb:
             cb(SimpleNamespace(client=object(), target=panel.cancel_btn))
         assert time.monotonic() - t0 < 1.0
-        assert wait_for(lambda: f"Cancelled {name}" in s.message.content, 60), s.message.content
+        assert wait_for(lambda: f"Cancelled {name}" in s.ui.message.content, 60), s.ui.message.content
         assert {j.name: j.status for j in lab.jobs.list(fresh=True)}[name] == "cancelled"
     finally:
         s.close()
@@ -785,8 +790,8 @@ def test_success_map_marks_reached_and_missed_goals(lab):
         missed = np.all(layer.colors == MISSED, axis=1)
         assert np.all(reached ^ missed), layer.colors
         hits = int(reached.sum())
-        assert f"**{hits}/25** goals reached (green), {25 - hits} missed (red)" in s.value_md.content
-        assert s.success_bar.value == 100.0
+        assert f"**{hits}/25** goals reached (green), {25 - hits} missed (red)" in s.ui.value_md.content
+        assert s.ui.success_bar.value == 100.0
         s.enqueue(cmd.Reset(5))  # another start: the map was for the old one
         s.wait_idle()
         assert s.layers.success_layer is None
@@ -842,11 +847,11 @@ def test_text_from_an_agents_files_reaches_the_page_inert(lab, tiny_checkpoints)
     try:
         s.enqueue(cmd.LoadAgent("runs/hostile"))
         s.wait_idle()
-        assert s.agent_name == "runs/hostile", s.message.content
+        assert s.agent_name == "runs/hostile", s.ui.message.content
         s.enqueue(cmd.LoadAgent(f"runs/{markup.replace('/', '')}"))
         s.wait_idle()
-        assert s.message.content.startswith("**Refused:**")
-        for md in (s.space_md, s.card_md, s.message):
+        assert s.ui.message.content.startswith("**Refused:**")
+        for md in (s.ui.space_md, s.ui.card_md, s.ui.message):
             assert "<img" not in md.content and "&lt;img" in md.content, md.content
     finally:
         s.close()
