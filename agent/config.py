@@ -134,10 +134,13 @@ class TrainConfig:
     """Free-form notes carried into config.json (e.g. the transfer source)."""
 
     def __post_init__(self) -> None:
-        from agent.goals import goal_space
+        from agent.goals import canonical_space_name, goal_space
 
         _check_types(self)
         goal_space(self.env, self.goal)  # raises on unknown env/space names
+        # One spelling per space (`OBJGRIP`, `obj-0.050` -> `objgrip`, `obj`), so config.json
+        # and the checkpoint name it alike and a resume or a sweep sees one run, not two.
+        object.__setattr__(self, "goal", canonical_space_name(self.env, self.goal))
         relabel_mix(self.relabel)
         if not _DEVICE.match(self.device):
             raise ValueError(f"device must be cpu, cuda or cuda:N, got {self.device!r}")
@@ -155,10 +158,14 @@ class TrainConfig:
         ):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.transitions_per_update <= 0:
-            raise ValueError("transitions_per_update must be > 0")
-        if not 0 <= self.epsilon <= 1 or not 0 < self.polyak <= 1 or not 0 < self.gamma < 1:
-            raise ValueError("epsilon must be in [0, 1], polyak in (0, 1], gamma in (0, 1)")
+        for name, ok, need in (
+            ("transitions_per_update", self.transitions_per_update > 0, "> 0"),
+            ("epsilon", 0 <= self.epsilon <= 1, "in [0, 1]"),
+            ("polyak", 0 < self.polyak <= 1, "in (0, 1]"),
+            ("gamma", 0 < self.gamma < 1, "in (0, 1)"),
+        ):
+            if not ok:
+                raise ValueError(f"{name} must be {need}, got {getattr(self, name)!r}")
 
     @property
     def mix(self) -> RelabelMix:

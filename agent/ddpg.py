@@ -22,7 +22,7 @@ from agent import checkpoint as ckpt
 from agent.config import TrainConfig
 from agent.networks import Actor, Critic
 from agent.normalizer import Normalizer
-from agent.precision import WorkingParams
+from agent.precision import WorkingParams, check_device
 from agent.relabel import Batch
 
 
@@ -44,10 +44,7 @@ class DDPG:
     ):
         self.cfg = cfg
         self.device = torch.device(cfg.device)
-        if self.device.type == "cuda" and not torch.cuda.is_available():
-            raise ValueError(
-                f"device {cfg.device!r}: torch.cuda.is_available() is False (a CPU build of torch?)"
-            )
+        check_device(cfg.device)
         self.actor = actor.to(self.device)
         self.critic = critic.to(self.device)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)

@@ -39,6 +39,18 @@ def native_bf16(device: str = "cpu") -> bool:
     return any(getattr(torch.cpu, name, lambda: False)() for name in probes)
 
 
+def check_device(device: str) -> None:
+    """ValueError unless torch can compute on `device` in this process: a sweep asks this of
+    every run before it starts one, so a spec naming a GPU fails at once, not run by run."""
+    if not device.startswith("cuda"):
+        return
+    if not torch.cuda.is_available():
+        raise ValueError(f"device {device!r}: torch.cuda.is_available() is False (a CPU build of torch?)")
+    index = int(device.partition(":")[2] or 0)
+    if index >= torch.cuda.device_count():
+        raise ValueError(f"device {device!r}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+
+
 class WorkingParams:
     """The tensors `net` computes with during learning, in `net.parameters()` order.
 

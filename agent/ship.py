@@ -154,6 +154,8 @@ def ship(
     name = name or default_name(meta)
     check_name(name, meta)
     into = Path(into)
+    if into.exists() and not into.is_dir():
+        raise ShipError(f"{into}: a file, not a directory (--into names where agents live)")
     into.mkdir(parents=True, exist_ok=True)
     dest = into / name
     # One ship at a time per agents directory: the existence check and the swap must see the

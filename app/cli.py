@@ -13,8 +13,10 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from agent.config import EXECUTION_FIELDS, PRESETS, RELABEL_STRATEGIES, TrainConfig, preset
-from agent.goals import ENVS, default_goal, space_names
+from agent.config import CPU_CHANGES, EXECUTION_FIELDS, PRESETS, RELABEL_STRATEGIES, TrainConfig, preset
+from agent.config import paper as paper_preset
+from agent.goals import ENVS, canonical_space_name, default_goal, space_names
+from app.paths import CHECKPOINTS
 
 #: What a new run is when its flag is left out.
 NEW_RUN: dict[str, Any] = {
@@ -108,7 +110,8 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "--episodes",
         type=_positive_int,
         default=None,
-        help="total training episodes (whole batches of n_envs)",
+        help="total training episodes (whole batches of n_envs; default "
+        f"{TrainConfig.__dataclass_fields__['episodes'].default})",
     )
     p.add_argument(
         "--out", type=Path, default=None, help="run directory (default runs/ENV-GOAL-RELABEL-sSEED)"
@@ -118,7 +121,26 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar (for background jobs)")
     for f in OVERRIDABLE:
         flag = "--" + f.name.replace("_", "-")
-        p.add_argument(flag, type=field_type(f), default=None, help=f"override the preset's {f.name}")
+        p.add_argument(flag, type=field_type(f), default=None, help=_override_help(f.name))
+
+
+#: What a value of an override flag means, where its presets' values do not say.
+OVERRIDE_NOTES = {
+    "amp": "none (fp32) or bf16",
+    "threads": "0: torch's default",
+    "device": "cpu, cuda or cuda:N",
+    "epsilon": "Slide's paper value is 0.0",
+}
+
+
+def _override_help(name: str) -> str:
+    """The flag's help: both presets' values (Push), so a user sees what an override replaces."""
+    paper_value = getattr(paper_preset(), name)
+    cpu_value = "'bf16' where the CPU has bf16 units, else 'none'" if name == "amp" else None
+    if cpu_value is None:
+        cpu_value = repr(CPU_CHANGES.get(name, paper_value))
+    note = f"; {OVERRIDE_NOTES[name]}" if name in OVERRIDE_NOTES else ""
+    return f"override the preset's {name} (paper {paper_value!r}, cpu {cpu_value}{note})"
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -260,12 +282,18 @@ def _train(args: argparse.Namespace) -> int:
 
 def _check_resume_flags(args: argparse.Namespace, saved: TrainConfig, overrides: dict[str, Any]) -> None:
     """`--resume` goes on with the run's own config.json: a flag that would change it is refused."""
+    if args.out is not None and args.out.absolute() != args.resume.absolute():
+        raise ValueError(f"--resume continues the run in {args.resume}; --out applies only to a new run")
     for name in NEW_RUN:
         given = getattr(args, name)
+        if name == "goal" and given is not None:
+            given = canonical_space_name(saved.env, given)
         if given is not None and given != getattr(saved, name):
+            # --init carries the networks over, so it serves only where their shapes stay.
+            hint = f" (--init {args.resume} starts one from it)" if name in ("seed", "relabel") else ""
             raise ValueError(
                 f"--resume {args.resume} continues a run of {name} {getattr(saved, name)!r}; "
-                f"--{name} {given!r} would need a new run (--init {args.resume} starts one from it)"
+                f"--{name} {given!r} would need a new run{hint}"
             )
     changed = [k for k, v in overrides.items() if k not in RESUME_OVERRIDABLE and v != getattr(saved, k)]
     if changed:
@@ -333,12 +361,14 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from app.sweep import load_specs, run_sweep, status_lines
+    from app.sweep import check_devices, load_specs, run_sweep, status_lines
 
-    groups = load_specs(args.spec)
+    groups = load_specs(args.spec, sources=not args.status)
     if args.status:
         print("\n".join(status_lines(groups, args.kept)))
         return 0
+    if args.backend == "local":
+        check_devices(groups)
     n = sum(len(g) for g in groups)
     names = " ".join(str(s) for s in args.spec)
     runs, in_groups = f"{n} run{'s' * (n != 1)}", f"{len(groups)} group{'s' * (len(groups) != 1)}"
@@ -354,6 +384,10 @@ def _lab(args: argparse.Namespace) -> int:
     from app.jobs import DEFAULT_AGENT
     from app.server import Lab
 
+    if args.no_token and args.token:
+        raise ValueError("--token and --no-token contradict each other: give one")
+    if args.runs.exists() and not args.runs.is_dir():
+        raise ValueError(f"{args.runs}: a file, not a directory (--runs names where runs live)")
     if args.host not in LOOPBACK_HOSTS:
         print(
             f"warning: binding {args.host}: anyone who can reach this address and has the URL's token "
@@ -421,7 +455,10 @@ def main(argv: list[str] | None = None) -> int:
         "--name", default=None, help="agent name (default ENV-GOAL-RELABEL, e.g. push-objgrip-futureactual)"
     )
     p.add_argument(
-        "--into", type=Path, default=Path("checkpoints"), help="agents directory (default checkpoints)"
+        "--into",
+        type=Path,
+        default=CHECKPOINTS,
+        help=f"agents directory (default {CHECKPOINTS}, where the lab finds them)",
     )
     p.add_argument("--episodes", type=_positive_int, default=200, help="evaluation episodes (default 200)")
     p.add_argument("--seed", type=_seed, default=123)

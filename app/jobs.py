@@ -126,7 +126,8 @@ def _agent_names(root: Path) -> list[str]:
 
 
 class Agents:
-    """Trained agents the lab can play: `checkpoints/*` and `runs/*/checkpoint`."""
+    """Trained agents the lab can play: `checkpoints/*`, `runs/*/checkpoint`, and a sweep's
+    runs one level further down (`runs/<sweep>/<run>/checkpoint`, where `protoge sweep` puts them)."""
 
     def __init__(self, runs_dir: Path, checkpoints_dir: Path):
         self.runs_dir = Path(runs_dir)
@@ -135,15 +136,8 @@ class Agents:
     def list(self) -> dict[str, dict]:
         """name -> metadata, for every readable checkpoint (unreadable ones are skipped)."""
         out: dict[str, dict] = {}
-        for root, prefix in ((self.checkpoints_dir, ""), (self.runs_dir, "runs/")):
-            if not root.is_dir():
-                continue
-            for name in _agent_names(root):
-                try:
-                    meta, _ = read_policy_meta(safe_child(root, name))
-                except (CheckpointError, ValueError, OSError):
-                    continue
-                out[prefix + name] = meta
+        _found(self.checkpoints_dir, "", out, sweeps=False)
+        _found(self.runs_dir, "runs/", out, sweeps=True)
         return out
 
     def names(self, env: str) -> list[str]:
@@ -175,8 +169,33 @@ class Agents:
 
     def path(self, name: str) -> Path:
         if name.startswith("runs/"):
-            return safe_child(self.runs_dir, name[len("runs/") :])
+            parts = name[len("runs/") :].split("/")
+            if len(parts) > 2:
+                raise ValueError(f"invalid name {name!r}: runs/RUN or runs/SWEEP/RUN")
+            path = self.runs_dir
+            for part in parts:
+                path = safe_child(path, part)
+            return path
         return safe_child(self.checkpoints_dir, name)
+
+
+def _found(root: Path, prefix: str, out: dict[str, dict], sweeps: bool) -> None:
+    """Add the agents under `root` to `out`. With `sweeps`, a directory that is neither an
+    agent nor a run (no config.json) is read as a sweep's output and searched once more."""
+    if not root.is_dir():
+        return
+    for name in _agent_names(root):
+        try:
+            path = safe_child(root, name)
+        except ValueError:
+            continue  # a link out of root
+        try:
+            meta, _ = read_policy_meta(path)
+        except (CheckpointError, ValueError, OSError):
+            if sweeps and path.is_dir() and not (path / rundir.CONFIG).exists():
+                _found(path, f"{prefix}{name}/", out, sweeps=False)
+            continue
+        out[prefix + name] = meta
 
 
 class JobManager:

@@ -3,3 +3,5 @@
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
+#: Where the lab finds shipped agents and `protoge ship` puts them, wherever either is started.
+CHECKPOINTS = REPO / "checkpoints"

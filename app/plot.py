@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import io
 import textwrap
 from collections import defaultdict
@@ -11,7 +12,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from agent.checkpoint import atomic_write_bytes
-from agent.config import RELABEL_STRATEGIES, preset
+from agent.config import EXECUTION_FIELDS, RELABEL_STRATEGIES, preset
+from agent.goals import canonical_space_name
 from agent.labels import paper_label
 from agent.rundir import CONFIG, METRICS, UnreadableFile, read_json_object, read_metrics
 
@@ -55,9 +57,21 @@ def run_label(config: dict[str, Any]) -> str:
     return f"{config['env']} {label}"
 
 
-def _precision(config: dict[str, Any]) -> str:
-    amp = config.get("amp", "none")
-    return amp if isinstance(amp, str) else repr(amp)
+#: config.json fields that do not make two runs two curves: the seed (what a band spans),
+#: the budget, how often and how long it was tested, the transfer source's path (the label
+#: says "transfer"), and where its work ran. Runs that agree on every other field are seeds
+#: of one curve; the label names the fields where they do not.
+NOT_THE_CURVE = frozenset({"seed", "episodes", "eval_every", "eval_episodes", "extra", *EXECUTION_FIELDS})
+
+Curve = tuple[np.ndarray, np.ndarray]
+
+
+def _what(config: dict[str, Any]) -> dict[str, str]:
+    """The fields that say which curve a run belongs to, as printable values."""
+    what = {k: v if isinstance(v, str) else repr(v) for k, v in config.items() if k not in NOT_THE_CURVE}
+    what.setdefault("amp", "none")  # runs written before the field: fp32
+    what["goal"] = canonical_space_name(config["env"], config["goal"])  # runs written before one spelling
+    return what
 
 
 def expand_runs(paths: list[Path]) -> list[Path]:
@@ -88,8 +102,8 @@ def _runs_named(path: Path) -> list[Path]:
     return runs
 
 
-def load_run(run: Path) -> tuple[str, str, tuple[np.ndarray, np.ndarray]] | None:
-    """(label, precision, (episodes, test_success)) of one run; None while it has no evaluation yet.
+def load_run(run: Path) -> tuple[str, dict[str, Any], Curve] | None:
+    """(label, config, (episodes, test_success)) of one run; None while it has no evaluation yet.
 
     Lines of metrics.jsonl that are not JSON objects with numeric `episodes` and
     `test_success` are skipped; a file with content but no such line is an error.
@@ -98,7 +112,7 @@ def load_run(run: Path) -> tuple[str, str, tuple[np.ndarray, np.ndarray]] | None
         config = read_json_object(run / CONFIG)
         if not config:
             raise UnreadableFile(f"{CONFIG}: missing or an empty object")
-        label, amp = run_label(config), _precision(config)
+        label = run_label(config)
         lines = read_metrics(run / METRICS)
         if not lines and (run / METRICS).is_file() and (run / METRICS).stat().st_size > 0:
             raise UnreadableFile(
@@ -113,53 +127,108 @@ def load_run(run: Path) -> tuple[str, str, tuple[np.ndarray, np.ndarray]] | None
         return None
     return (
         label,
-        amp,
+        config,
         (np.array([m["episodes"] for m in lines]), np.array([m["test_success"] for m in lines])),
     )
 
 
-def load_curves(run_dirs: list[Path]) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+def _distinguishing(whats: list[dict[str, str]]) -> list[str]:
+    """The fields a label must name so that runs of one label but different configs part.
+
+    A preset sets many fields at once, so where the preset differs, the fields it explains
+    (those that agree among runs of each preset) are left to it.
+    """
+    fields = sorted({k for w in whats for k in w})
+    differ = [k for k in fields if len({w.get(k) for w in whats}) > 1]
+    if "preset" not in differ:
+        return differ
+    by_preset: dict[str | None, list[dict[str, str]]] = defaultdict(list)
+    for w in whats:
+        by_preset[w.get("preset")].append(w)
+    unexplained = [
+        k
+        for k in differ
+        if k != "preset" and any(len({w.get(k) for w in ws}) > 1 for ws in by_preset.values())
+    ]
+    return ["preset", *unexplained]
+
+
+def load_curves(run_dirs: list[Path]) -> dict[str, list[Curve]]:
     """label -> [(episodes, test_success)] per run (seed); runs not yet evaluated are left out.
 
-    A label names the precision (`[amp=bf16]`) only where runs of that label differ in it:
-    the `cpu` preset computes in bf16 or fp32 by the machine (`agent.precision.native_bf16`),
-    so the label must not depend on where it is drawn, yet a bf16 run and an fp32 one of the
-    same configuration are two curves, not two seeds of one.
+    Runs of one env, goal space and relabelling that differ in any other learning field
+    (`NOT_THE_CURVE` lists the rest) are different curves, and their labels name the fields,
+    e.g. `[amp=bf16]` where one was trained in bf16 and another in fp32: the `cpu` preset
+    computes in bf16 or fp32 by the machine (`agent.precision.native_bf16`), so a label must
+    not depend on where it is drawn, yet such runs are two curves, not two seeds of one. Two
+    runs of one curve with the same seed are refused: a band is over seeds, and a run passed
+    twice (or a shipped copy beside its run) would count as two.
 
     A path that does not exist or holds no run, and a run whose files are damaged, is a
     ValueError naming it.
     """
-    loaded = [load_run(run) for p in map(Path, run_dirs) for run in _runs_named(p)]
-    precisions: dict[str, set[str]] = defaultdict(set)
-    for label, amp, _ in filter(None, loaded):
-        precisions[label].add(amp)
-    groups: dict[str, list[tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
-    for label, amp, curve in filter(None, loaded):
-        groups[label + (f" [amp={amp}]" if len(precisions[label]) > 1 else "")].append(curve)
+    loaded = [(run, *got) for p in map(Path, run_dirs) for run in _runs_named(p) if (got := load_run(run))]
+    by_label: dict[str, list[tuple[Path, dict[str, Any], Curve]]] = defaultdict(list)
+    for run, label, config, curve in loaded:
+        by_label[label].append((run, config, curve))
+    groups: dict[str, list[Curve]] = defaultdict(list)
+    seeds: dict[str, dict[Any, Path]] = defaultdict(dict)
+    for label, runs in by_label.items():
+        whats = [_what(config) for _, config, _ in runs]
+        named = _distinguishing(whats)
+        for (run, config, curve), what in zip(runs, whats, strict=True):
+            key = label + (" [" + ", ".join(f"{k}={what.get(k)}" for k in named) + "]" if named else "")
+            seed = config.get("seed")
+            if isinstance(seed, int) and seed in seeds[key]:
+                raise ValueError(
+                    f"{run} and {seeds[key][seed]} are both seed {seed} of {key}: a curve's band is "
+                    "over distinct seeds, so pass one of them"
+                )
+            seeds[key][seed] = run
+            groups[key].append(curve)
     return dict(groups)
 
 
-def episodes_to(curve: tuple[np.ndarray, np.ndarray], level: float) -> int | None:
+def episodes_to(curve: Curve, level: float) -> int | None:
     """First evaluated episode count at which test success reached `level`."""
     x, y = curve
     hit = np.nonzero(y >= level)[0]
     return int(x[hit[0]]) if hit.size else None
 
 
-def draw(ax: Axes, groups: dict[str, list[tuple[np.ndarray, np.ndarray]]]) -> dict[str, dict]:
-    """One mean line per label and, over several seeds, a min/max band in the line's colour."""
+def _on(curve: Curve, episodes: np.ndarray) -> np.ndarray:
+    """The curve's test success at each of `episodes` (all evaluated by it; a repeated count
+    takes its last line, as a resumed run's repaired metrics may hold one twice)."""
+    x, y = curve
+    order = np.argsort(x, kind="stable")
+    return y[order][np.searchsorted(x[order], episodes, side="right") - 1]
+
+
+def draw(ax: Axes, groups: dict[str, list[Curve]]) -> dict[str, dict]:
+    """One mean line per label and, over several seeds, a min/max band in the line's colour.
+
+    Seeds are averaged at the episode counts all of them were evaluated at, so a run still
+    training (or one tested every 200 episodes beside one tested every 100) is met at equal
+    episodes; the line ends where the shortest run does, and its legend says so.
+    """
     summary = {}
     for label, curves in sorted(groups.items()):
-        n = min(len(x) for x, _ in curves)
-        x = curves[0][0][:n]
-        ys = np.stack([y[:n] for _, y in curves])
-        (line,) = ax.plot(
-            x, ys.mean(0), label=f"{label} ({len(curves)} seed{'s' if len(curves) > 1 else ''})"
-        )
+        x = functools.reduce(np.intersect1d, (c[0] for c in curves))
+        if x.size == 0:
+            raise ValueError(
+                f"{label}: its {len(curves)} runs share no evaluated episode count, so they cannot "
+                "be averaged; plot them apart"
+            )
+        ys = np.stack([_on(c, x) for c in curves])
+        legend = f"{label} ({len(curves)} seed{'s' if len(curves) > 1 else ''}"
+        if any(c[0].max() > x[-1] for c in curves):
+            legend += f", to {int(x[-1]):,} episodes"
+        (line,) = ax.plot(x, ys.mean(0), label=legend + ")")
         if len(curves) > 1:
             ax.fill_between(x, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
         summary[label] = {
             "seeds": len(curves),
+            "drawn_to": int(x[-1]),
             "episodes_to_0.5": [episodes_to(c, 0.5) for c in curves],
             "episodes_to_0.9": [episodes_to(c, 0.9) for c in curves],
             "final": [float(c[1][-1]) for c in curves],

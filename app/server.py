@@ -15,7 +15,7 @@ import viser
 
 from app.access import LOOPBACK_HOSTS, TOKEN_PATTERN, AccessPolicy, guarded_viser, new_token
 from app.jobs import Agents, JobManager
-from app.paths import REPO
+from app.paths import CHECKPOINTS, REPO
 from app.scene_cache import SceneCache
 from app.session import Session
 
@@ -80,7 +80,7 @@ class Lab:
         self.read_only = read_only
         self.help_text = HELP.read_text(encoding="utf-8")
         self.runs_dir = Path(runs_dir)
-        self.agents = Agents(self.runs_dir, checkpoints_dir or REPO / "checkpoints")
+        self.agents = Agents(self.runs_dir, checkpoints_dir or CHECKPOINTS)
         self.jobs = JobManager(self.runs_dir, self.agents, max_running=max_jobs)
         self.scenes = SceneCache()
         self.sessions: dict[int, Session] = {}

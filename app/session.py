@@ -42,6 +42,8 @@ from scenes.viser_scene import MujocoScene
 
 log = logging.getLogger("protoge.lab")
 WATCH_EVERY_S = 2.0  # how often a watching tab looks for its job's next checkpoint
+#: What the Compare tab's widgets ask for: their failures are said in that tab as well.
+COMPARE_COMMANDS = (cmd.SetAgentB, cmd.Evaluate)
 #: The Protoge dims the goal line prints (OBJGRIP's 6 whole; ALL's first 6, then a note).
 GOAL_DIMS_SHOWN = 6
 
@@ -89,7 +91,7 @@ class Session:
         with tabs.add_tab("Inspect"):
             self.ui = InspectWidgets.build(client.gui, self._user, self.enqueue)
         with tabs.add_tab("Compare"):
-            self.ui_b = CompareWidgets.build(client.gui, self._user)
+            self.ui_b = CompareWidgets.build(client.gui, lambda build: self._user(build, compare=True))
         self.evaluation = PairEvaluation(self.ui_b.eval_bar, self.closed)
         with tabs.add_tab("Train"):
             self.jobs_panel = JobsPanel(
@@ -120,12 +122,19 @@ class Session:
         self.jobs_panel.start()
 
     # -- GUI: callbacks validate and enqueue (`app.tab_widgets`) --------------
-    def _user(self, build) -> None:
+    def _user(self, build, compare: bool = False) -> None:
         """Build a command from widget values; a bad value is refused here, with its reason."""
         try:
             self.enqueue(build())
         except (ValueError, TypeError) as e:
-            self.show_message(f"**Refused:** {escape(str(e))}")
+            self._refuse(f"**Refused:** {escape(str(e))}", compare)
+
+    def _refuse(self, text: str, compare: bool) -> None:
+        """Say why in the Inspect tab's message line and, for the Compare tab's own widgets,
+        in that tab too: a refusal shown only in a tab out of sight reads as a dead button."""
+        self.show_message(text)
+        if compare:
+            self.ui_b.eval_md.content = text
 
     def show_message(self, text: str) -> None:
         self.ui.message.content = text
@@ -183,11 +192,12 @@ class Session:
             if not self.closed.is_set():
                 self._handler_table[type(command)](command)
         except (GoalError, CheckpointError, ValueError) as e:
-            self.show_message(f"**Refused:** {escape(str(e))}")
+            self._refuse(f"**Refused:** {escape(str(e))}", isinstance(command, COMPARE_COMMANDS))
         except Exception as e:  # keep the tab alive whatever one command does
             if not self.closed.is_set():
                 log.exception("command %s failed", type(command).__name__)
-                self.show_message(f"**Error:** {type(e).__name__}: {escape(str(e))}")
+                text = f"**Error:** {type(e).__name__}: {escape(str(e))}"
+                self._refuse(text, isinstance(command, COMPARE_COMMANDS))
         finally:
             if queued:
                 self.commands.task_done()

@@ -19,6 +19,7 @@ launch the same command: results are the same.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import itertools
@@ -34,7 +35,7 @@ from typing import Any
 from agent import checkpoint as ckpt
 from agent import rundir, runstate
 from agent.config import EXECUTION_FIELDS, TrainConfig, type_need
-from agent.precision import EMULATED, native_bf16
+from agent.precision import EMULATED, check_device, native_bf16
 from app.paths import REPO
 from app.train_process import resume_command, train_command, train_config
 
@@ -238,7 +239,10 @@ def _transfer_source(init: str, earlier: set[Path]) -> str:
         try:
             ckpt.resolve_checkpoint(path)
         except ckpt.CheckpointError as e:
-            raise ValueError(f"'init' {init!r} is not a checkpoint ({e})") from None
+            raise ValueError(
+                f"'init' {init!r} is not a checkpoint ({e}); if it is a run of another spec, "
+                "queue that spec first: protoge sweep THAT.json THIS.json"
+            ) from None
     return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path)
 
 
@@ -275,19 +279,21 @@ def _read_spec(path: Path) -> dict[str, Any]:
     return spec
 
 
-def load_specs(paths: list[Path]) -> list[list[RunSpec]]:
+def load_specs(paths: list[Path], sources: bool = True) -> list[list[RunSpec]]:
     """Several specs as one queue, in order: the groups of each, one after another.
 
     A queue of panels on one pool keeps every worker busy across a spec's end (run one
     spec after another and the last runs of each leave a core idle), and all specs are
     checked before anything starts, so a typo in the last one costs nothing. A later
-    spec may transfer from an earlier one's runs; no run may appear twice.
+    spec may transfer from an earlier one's runs; no run may appear twice. `sources=False`
+    leaves transfer sources unchecked, for `--status`, which starts nothing: a panel whose
+    sources are not trained yet is "not started", not an error.
     """
     seen: set[Path] = set()
-    return [group for path in paths for group in load_spec(path, seen)]
+    return [group for path in paths for group in load_spec(path, seen, sources)]
 
 
-def load_spec(path: Path, seen: set[Path] | None = None) -> list[list[RunSpec]]:
+def load_spec(path: Path, seen: set[Path] | None = None, sources: bool = True) -> list[list[RunSpec]]:
     """Groups of runs, each the cartesian product of its axes.
 
     Anything wrong with the spec is a ValueError naming the file, the group and the key,
@@ -309,9 +315,11 @@ def load_spec(path: Path, seen: set[Path] | None = None) -> list[list[RunSpec]]:
         for values in itertools.product(*(axes[k] for k in AXES)):
             run = RunSpec(out=out, overrides=dict(overrides), **dict(zip(AXES, values, strict=True)))
             try:
-                if run.init is not None and not runstate.has_resume(run.run_dir):  # only a new run reads it
+                if (
+                    sources and run.init is not None and not runstate.has_resume(run.run_dir)
+                ):  # a new run reads it
                     run = dataclasses.replace(run, init=_transfer_source(run.init, seen))
-                run.config()
+                run = dataclasses.replace(run, goal=run.config().goal)  # one spelling, one run dir
                 run.check_resumable()
             except ValueError as e:
                 raise ValueError(f"{where} ({run.name}): {e}") from None
@@ -414,12 +422,32 @@ def _run_local(run: RunSpec, shared: bool = False, kept: Path | None = None) -> 
         if saved.amp == "bf16" and not native_bf16(saved.device):
             print(f"note: {run.name} goes on in bf16 as it began; {EMULATED}", file=sys.stderr, flush=True)
     run.run_dir.parent.mkdir(parents=True, exist_ok=True)
-    with open(run.run_dir.parent / f"{run.name}.log", "ab") as log:
+    log_path = run.run_dir.parent / f"{run.name}.log"
+    with open(log_path, "ab") as log:
         env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE"}
-        code = subprocess.call(run.command(shared), stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env)
+        child = subprocess.Popen(run.command(shared), stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env)
+        code = child.wait()
     # 143: the run was sent SIGTERM (a session's stop), saved and stopped; a rerun goes on with it
-    stopped = "cancelled (saved; rerun the sweep to continue)"
-    return {"run": run.name, "status": {0: "done", 143: stopped}.get(code, f"failed (exit {code})")}
+    if code == 0:
+        return {"run": run.name, "status": "done"}
+    if code == 143:
+        return {"run": run.name, "status": "cancelled (saved; rerun the sweep to continue)"}
+    _record_early_failure(run, child.pid, code, log_path)
+    return {"run": run.name, "status": f"failed (exit {code}; see {log_path})"}
+
+
+def _record_early_failure(run: RunSpec, pid: int, code: int, log_path: Path) -> None:
+    """A child that died before its trainer wrote a record (a refused flag, a failed import)
+    leaves none; write one, so `--status` says "failed" rather than "not started"."""
+    if rundir.read_progress(run.run_dir).record:
+        return  # the trainer recorded how it ended
+    with contextlib.suppress(OSError):
+        run.run_dir.mkdir(parents=True, exist_ok=True)
+        error = f"exited {code} before training began; see {log_path}"
+        record = rundir.progress_record(
+            rundir.FAILED, pid, episodes=0, total_episodes=run.episodes, error=error
+        )
+        ckpt.atomic_write_json(run.run_dir / rundir.PROGRESS, record)
 
 
 def _report(futures: list[Future]) -> list[dict[str, Any]]:
@@ -429,6 +457,17 @@ def _report(futures: list[Future]) -> list[dict[str, Any]]:
         out.append(f.result())
         print(json.dumps(out[-1]), flush=True)
     return out
+
+
+def check_devices(groups: list[list[RunSpec]]) -> None:
+    """Refuse a local sweep whose runs name a device this machine lacks, before any starts:
+    otherwise each run fails on its own, minutes apart. (A Ray cluster's nodes may have it.)"""
+    for runs in groups:
+        for run in runs:
+            try:
+                check_device(run.config().device)
+            except ValueError as e:
+                raise ValueError(f"{run.name}: {e}") from None
 
 
 def run_sweep(

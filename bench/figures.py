@@ -3,7 +3,8 @@
     .venv/bin/protoge sweep experiments/fig3-push-reduced.json --workers 2
     .venv/bin/protoge sweep experiments/fig3-pickandplace-reduced.json --workers 2
     .venv/bin/protoge sweep experiments/fig3-slide-reduced.json --workers 2
-    .venv/bin/protoge sweep experiments/fig4-pushandreach-reduced.json --workers 2
+    .venv/bin/protoge sweep experiments/fig3-push-reduced.json \
+        experiments/fig4-pushandreach-reduced.json --workers 2     # its sources first
     .venv/bin/protoge sweep experiments/fig4-objgrip.json --workers 2      # 5 seeds, shipped Push source
     .venv/bin/protoge sweep experiments/fig4-all.json --workers 2          # 5 seeds, shipped Push ALL source
     .venv/bin/protoge sweep experiments/fig3-push-long.json --workers 2    # 15 runs; ALL-fa is all-push
@@ -67,7 +68,8 @@ FIGURES = [
         ("runs/fig4-pushandreach",),
         "docs/fig4-pushandreach.png",
         "Figure 4 (reduced): PushAndReach, scratch vs transfer from Push",
-        "experiments/fig4-pushandreach-reduced.json",
+        # its transfer sources are fig3-push-reduced's runs: the queue trains those first
+        "experiments/fig3-push-reduced.json experiments/fig4-pushandreach-reduced.json",
     ),
     (
         "fig4-objgrip",

@@ -360,3 +360,10 @@ def test_a_trainer_is_given_its_world(tmp_path):
     t.run()
     assert t.buffer is small and t.agent is world.agent and t.envs is world.envs
     assert small.size == 4 and t.episodes == 8
+
+
+def test_a_config_names_its_goal_space_in_one_spelling():
+    # config.json, the checkpoint's meta and a run's name must agree on what a user typed.
+    assert cpu("push", goal="OBJGRIP").goal == "objgrip"
+    assert cpu("push", goal=" obj-0.050 ").goal == "obj"  # the coarse ball is OBJ itself
+    assert cpu("slide", goal="OBJ-0.030").goal == "obj-0.03"

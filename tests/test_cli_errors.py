@@ -141,6 +141,11 @@ CASES = {
         SPEC,
         "run push-obj-future-s0 appears twice",
     ),
+    "sweep-one-run-in-two-spellings": (  # obj-0.05 is the coarse ball: one run dir, not two
+        lambda t: group_spec(t, goal=["obj", "OBJ-0.050"]),
+        SPEC,
+        "run push-obj-future-s0 appears twice",
+    ),
     "sweep-out-not-string": (
         lambda t: top_spec(t, out=5),
         SPEC,
@@ -236,6 +241,27 @@ CASES = {
         lambda t: ["train", "--resume", str(t / "r"), "--init", str(SHIPPED)],
         None,
         "--init applies only to a new run",
+    ),
+    "train-gamma-out-of-range": (  # the field and its value, not a list of every range
+        lambda t: ["train", "--gamma", "1.5", "--episodes", "1", "--out", str(t / "r")],
+        None,
+        "gamma must be in (0, 1), got 1.5",
+    ),
+    # protoge lab and ship: refused before a server starts or an evaluation runs
+    "lab-token-and-no-token": (
+        lambda t: ["lab", "--token", "a" * 32, "--no-token"],
+        None,
+        "--token and --no-token contradict each other",
+    ),
+    "lab-runs-is-a-file": (
+        lambda t: (t / "afile").write_text("x") and ["lab", "--runs", str(t / "afile")],
+        "afile",
+        "a file, not a directory (--runs names where runs live)",
+    ),
+    "ship-into-a-file": (
+        lambda t: (t / "afile").write_text("x") and ["ship", str(SHIPPED), "--into", str(t / "afile")],
+        "afile",
+        "a file, not a directory (--into names where agents live)",
     ),
     "train-out-is-a-file": (
         lambda t: (t / "afile").write_text("x") and ["train", "--episodes", "1", "--out", str(t / "afile")],

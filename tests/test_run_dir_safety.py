@@ -26,6 +26,7 @@ def tiny(episodes=4):
         (["--n-envs", "4"], "--n-envs would change what it learns"),
         (["--lr-actor", "0.01"], "--lr-actor would change what it learns"),
         (["--episodes", "2"], "has trained 4 episodes already"),
+        (["--out", "elsewhere"], "--out applies only to a new run"),
     ],
 )
 def test_resume_refuses_a_flag_that_would_change_the_run(run, flags, word, capsys):
@@ -34,6 +35,15 @@ def test_resume_refuses_a_flag_that_would_change_the_run(run, flags, word, capsy
     err = capsys.readouterr().err
     assert err.startswith("error: ") and word in err, err
     assert snapshot(run) == before  # config.json and metrics.jsonl as they were
+
+
+def test_resume_offers_init_only_where_the_networks_would_fit(run, capsys):
+    # --init carries the weights over: fine for another seed, not for the paper's wider nets.
+    assert main(["train", "--resume", str(run), "--no-progress", "--seed", "3"]) == 2
+    assert f"--init {run} starts one from it" in capsys.readouterr().err
+    assert main(["train", "--resume", str(run), "--no-progress", "--preset", "paper"]) == 2
+    err = capsys.readouterr().err
+    assert "--preset 'paper' would need a new run" in err and "--init" not in err, err
 
 
 def test_resume_may_change_threads_and_repeat_its_own_flags(run, capsys):
@@ -47,7 +57,7 @@ def test_resume_may_change_threads_and_repeat_its_own_flags(run, capsys):
         "--env",
         "reach",
         "--goal",
-        "grip",
+        "GRIP",  # the run's own space in another spelling
     ]
     assert main([*argv, "--episodes", "6"]) == 0, capsys.readouterr().err
     assert json.loads((run / "progress.json").read_text())["episodes"] == 6

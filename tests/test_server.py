@@ -207,6 +207,31 @@ def test_safe_child_refuses_escapes(tmp_path):
         safe_child(tmp_path, "link")
 
 
+def test_a_sweeps_runs_are_agents_one_level_down_and_no_further(tmp_path, tiny_checkpoints):
+    source = tiny_checkpoints / "push-objgrip-futureactual"
+    runs = tmp_path / "runs"
+    shutil.copytree(
+        source, runs / "fig3" / "push-objgrip-futureactual-s0" / "checkpoint"
+    )  # protoge sweep's layout
+    shutil.copytree(source, runs / "fig3" / "deeper" / "run" / "checkpoint")  # not a sweep's
+    (runs / "fig3" / "push-objgrip-futureactual-s0.log").write_text("a sweep's log beside its run")
+    (runs / "job").mkdir()
+    (runs / "job" / "config.json").write_text("{}")  # a run with no checkpoint yet: not searched inside
+    shutil.copytree(source, runs / "job" / "inner" / "checkpoint")
+    outside = tmp_path / "elsewhere"
+    shutil.copytree(source, outside / "run" / "checkpoint")
+    (runs / "linked").symlink_to(outside)  # a link out of the runs dir is never followed
+    agents = Agents(runs, tmp_path / "none")
+    assert list(agents.list()) == ["runs/fig3/push-objgrip-futureactual-s0"]
+    assert (
+        agents.path("runs/fig3/push-objgrip-futureactual-s0")
+        == (runs / "fig3" / "push-objgrip-futureactual-s0").resolve()
+    )
+    for name in ("runs/fig3/deeper/run", "runs/../x", "runs/fig3/../../x", "runs/linked/run"):
+        with pytest.raises(ValueError):
+            agents.path(name)
+
+
 def test_jobs_panel_launches_from_the_gui_and_lists_the_new_agent(lab):
     s = session(lab)
     try:
@@ -591,6 +616,11 @@ def test_compare_two_agents_side_by_side_and_evaluate_both(lab):
         s.enqueue(cmd.SetAgentB("pushandreach-all-futureactual"))  # another env's agent
         s.wait_idle()
         assert "Refused" in s.ui.message.content and s.compare is None
+        assert s.ui_b.eval_md.content == s.ui.message.content  # said in the Compare tab too
+        s.ui_b.eval_n.value = 5000  # a bad count typed in Compare: refused there, not only in Inspect
+        for cb in s.ui_b.eval_btn._impl.update_cb:
+            cb(SimpleNamespace(client=object(), target=s.ui_b.eval_btn))
+        assert "Episodes must be in \\[1, 1000\\]" in s.ui_b.eval_md.content, s.ui_b.eval_md.content
     finally:
         s.close()
 

@@ -448,7 +448,15 @@ def test_a_run_whose_dir_is_gone_but_whose_finished_curve_is_kept_is_not_trained
     assert lines[-1].startswith("1 of 2 runs done; 4 episodes to go")
 
     launched = []
-    monkeypatch.setattr(app.sweep.subprocess, "call", lambda cmd, **kw: launched.append(cmd) or 0)
+    class Launched:  # a child that trains at once and exits 0
+        def __init__(self, cmd, **kw):
+            launched.append(cmd)
+            self.pid = 0
+
+        def wait(self):
+            return 0
+
+    monkeypatch.setattr(app.sweep.subprocess, "Popen", Launched)
     results = run_sweep([[first, second]], "local", workers=1, kept=kept)
     assert results[0]["status"].startswith("done (skipped: curve kept in")
     assert len(launched) == 1 and str(second.run_dir) in launched[0]
@@ -476,3 +484,103 @@ def test_a_run_begun_in_bf16_elsewhere_goes_on_here_unless_the_spec_names_a_prec
     (tmp_path / "named.json").write_text(json.dumps(spec))
     with pytest.raises(ValueError, match=r"amp: run has 'bf16', spec 'none'"):
         load_spec(tmp_path / "named.json")
+
+
+def _curve_run(root, name, metrics, **config):
+    d = root / name
+    d.mkdir()
+    base = {"env": "push", "goal": "objgrip", "relabel": "futureactual", "preset": "cpu", "amp": "none"}
+    (d / "config.json").write_text(json.dumps({**base, **config}))
+    (d / "metrics.jsonl").write_text(
+        "".join(json.dumps({"episodes": e, "test_success": y}) + "\n" for e, y in metrics)
+    )
+    return d
+
+
+def test_seeds_are_averaged_at_equal_episodes_not_at_equal_positions(tmp_path):
+    # One run tested every 100 episodes to 400, one (still training) every 200 to 200.
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from app.plot import draw
+
+    every_100 = _curve_run(tmp_path, "a", [(100, 0.1), (200, 0.2), (300, 0.3), (400, 0.4)], seed=0)
+    every_200 = _curve_run(tmp_path, "b", [(200, 0.6)], seed=1)
+    fig, ax = plt.subplots()
+    summary = draw(ax, load_curves([every_100, every_200]))
+    (line,) = ax.lines
+    np.testing.assert_allclose(line.get_xdata(), [200])
+    np.testing.assert_allclose(line.get_ydata(), [0.4])  # (0.2 + 0.6) / 2, not (0.1 + 0.6) / 2
+    assert line.get_label() == "push OBJGRIP-fa (2 seeds, to 200 episodes)"
+    assert summary["push OBJGRIP-fa"]["drawn_to"] == 200 and summary["push OBJGRIP-fa"]["final"] == [0.4, 0.6]
+    plt.close(fig)
+    odd = _curve_run(tmp_path, "c", [(150, 0.5)], seed=2)
+    with pytest.raises(ValueError, match="share no evaluated episode count"):
+        draw(plt.subplots()[1], load_curves([every_100, odd]))
+    plt.close("all")
+
+
+def test_runs_that_differ_in_what_they_learn_are_two_curves_named_by_that(tmp_path):
+    points = [(100, 0.5)]
+    cpu0 = _curve_run(tmp_path, "cpu0", points, seed=0, hidden=256, batch_size=1024)
+    cpu1 = _curve_run(tmp_path, "cpu1", points, seed=1, hidden=256, batch_size=1024, threads=2)
+    paper0 = _curve_run(tmp_path, "paper0", points, seed=0, preset="paper", hidden=512, batch_size=1000)
+    # The preset explains the widths, so the label names the preset alone; threads make no new curve.
+    assert {k: len(v) for k, v in load_curves([cpu0, cpu1, paper0]).items()} == {
+        "push OBJGRIP-fa [preset=cpu]": 2,
+        "push OBJGRIP-fa [preset=paper]": 1,
+    }
+    wide = _curve_run(tmp_path, "wide", points, seed=2, hidden=512, batch_size=1024)
+    assert set(load_curves([cpu0, wide])) == {"push OBJGRIP-fa [hidden=256]", "push OBJGRIP-fa [hidden=512]"}
+    # A run written before goal names had one spelling is the same curve.
+    shouted = _curve_run(tmp_path, "shouted", points, seed=3, goal="OBJGRIP", hidden=256, batch_size=1024)
+    assert {k: len(v) for k, v in load_curves([cpu0, shouted]).items()} == {"push OBJGRIP-fa": 2}
+
+
+def test_one_seed_passed_twice_is_refused_rather_than_counted_twice(tmp_path):
+    run = _curve_run(tmp_path, "run", [(100, 0.5)], seed=0)
+    copy = _curve_run(tmp_path, "shipped-copy", [(100, 0.5)], seed=0)
+    with pytest.raises(ValueError, match="are both seed 0 of push OBJGRIP-fa"):
+        load_curves([run, copy])
+
+
+def test_a_run_that_dies_before_training_is_failed_with_its_log_named(tmp_path, monkeypatch):
+    import sys
+
+    ((run,),) = load_spec(write_spec(tmp_path, tmp_path / "out", seeds=(0,)))
+    monkeypatch.setattr(
+        app.sweep.RunSpec, "command", lambda self, shared=False: [sys.executable, "-c", "exit(3)"]
+    )
+    (result,) = run_sweep([[run]], workers=1)
+    log = tmp_path / "out" / f"{run.name}.log"
+    assert result["status"] == f"failed (exit 3; see {log})"
+    assert app.sweep.run_status(run)["state"] == "failed"  # not "not started"
+    assert "exited 3 before training began" in rundir.read_progress(run.run_dir).record["error"]
+    runstate.check_fresh(run.run_dir)  # rerunning the sweep starts it anew there
+
+
+def test_a_spec_naming_a_device_this_machine_lacks_fails_before_any_run(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr("torch.cuda.is_available", lambda: False)
+    spec = json.loads(write_spec(tmp_path, tmp_path / "out").read_text())
+    spec["groups"][0]["overrides"]["device"] = "cuda"
+    (tmp_path / "gpu.json").write_text(json.dumps(spec))
+    load_spec(tmp_path / "gpu.json")  # a spec may name a GPU that a Ray cluster's nodes have
+    assert main(["sweep", str(tmp_path / "gpu.json")]) == 2  # but a local pool runs here
+    err = capsys.readouterr().err
+    assert (
+        err.startswith("error: reach-grip-futureactual-s0: device 'cuda'")
+        and "is_available() is False" in err
+    )
+    assert not (tmp_path / "out").exists()
+
+
+def test_status_shows_a_panel_whose_transfer_sources_are_not_trained_yet(tmp_path, capsys):
+    spec = json.loads(write_spec(tmp_path, tmp_path / "out", seeds=(0,)).read_text())
+    spec["groups"][0]["init"] = str(tmp_path / "source-not-trained")
+    (tmp_path / "transfer.json").write_text(json.dumps(spec))
+    assert main(["sweep", str(tmp_path / "transfer.json"), "--status"]) == 0
+    assert "not started" in capsys.readouterr().out
+    assert main(["sweep", str(tmp_path / "transfer.json")]) == 2  # running it still checks the source
+    assert "queue that spec first" in capsys.readouterr().err
