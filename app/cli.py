@@ -368,7 +368,7 @@ def _sweep(args: argparse.Namespace) -> int:
         print("\n".join(status_lines(groups, args.kept)))
         return 0
     if args.backend == "local":
-        check_devices(groups)
+        check_devices(groups, args.kept)
     n = sum(len(g) for g in groups)
     names = " ".join(str(s) for s in args.spec)
     runs, in_groups = f"{n} run{'s' * (n != 1)}", f"{len(groups)} group{'s' * (len(groups) != 1)}"

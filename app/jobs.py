@@ -175,8 +175,15 @@ class Agents:
             path = self.runs_dir
             for part in parts:
                 path = safe_child(path, part)
+            if len(parts) == 2 and _is_run(path.parent):
+                raise ValueError(f"invalid name {name!r}: {parts[0]} is a run, not a sweep's directory")
             return path
         return safe_child(self.checkpoints_dir, name)
+
+
+def _is_run(path: Path) -> bool:
+    """A run directory (its checkpoint may not exist yet), never searched as a sweep's."""
+    return (path / rundir.CONFIG).exists()
 
 
 def _found(root: Path, prefix: str, out: dict[str, dict], sweeps: bool) -> None:
@@ -192,8 +199,8 @@ def _found(root: Path, prefix: str, out: dict[str, dict], sweeps: bool) -> None:
         try:
             meta, _ = read_policy_meta(path)
         except (CheckpointError, ValueError, OSError):
-            if sweeps and path.is_dir() and not (path / rundir.CONFIG).exists():
-                _found(path, f"{prefix}{name}/", out, sweeps=False)
+            if sweeps and path.is_dir() and not (root / name).is_symlink() and not _is_run(path):
+                _found(path, f"{prefix}{name}/", out, sweeps=False)  # a link in runs/ would list it twice
             continue
         out[prefix + name] = meta
 

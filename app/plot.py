@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import io
+import json
 import textwrap
 from collections import defaultdict
 from pathlib import Path
@@ -66,12 +67,28 @@ NOT_THE_CURVE = frozenset({"seed", "episodes", "eval_every", "eval_episodes", "e
 Curve = tuple[np.ndarray, np.ndarray]
 
 
-def _what(config: dict[str, Any]) -> dict[str, str]:
-    """The fields that say which curve a run belongs to, as printable values."""
-    what = {k: v if isinstance(v, str) else repr(v) for k, v in config.items() if k not in NOT_THE_CURVE}
-    what.setdefault("amp", "none")  # runs written before the field: fp32
-    what["goal"] = canonical_space_name(config["env"], config["goal"])  # runs written before one spelling
-    return what
+def _what(config: dict[str, Any]) -> dict[str, Any]:
+    """The fields that say which curve a run belongs to, comparable across versions.
+
+    A field a run's config.json lacks (written before the field existed) takes its preset's
+    value, as the run had it; numbers compare as numbers (a spec's `2` is the preset's `2.0`).
+    `run_label` has checked env, goal and preset already.
+    """
+    name = config.get("preset", "paper")
+    # amp="none": a run written before the field computed in fp32, wherever it is drawn now
+    base = preset(name, config["env"], goal=config["goal"], amp="none").to_json()
+    merged = {**base, **config, "preset": name, "goal": canonical_space_name(config["env"], config["goal"])}
+    return {k: _comparable(v) for k, v in merged.items() if k not in NOT_THE_CURVE}
+
+
+def _comparable(value: Any) -> Any:
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    return value if isinstance(value, str | bool) or value is None else json.dumps(value, sort_keys=True)
+
+
+def _shown(value: Any) -> str:
+    return str(int(value)) if isinstance(value, float) and value.is_integer() else str(value)
 
 
 def expand_runs(paths: list[Path]) -> list[Path]:
@@ -132,7 +149,14 @@ def load_run(run: Path) -> tuple[str, dict[str, Any], Curve] | None:
     )
 
 
-def _distinguishing(whats: list[dict[str, str]]) -> list[str]:
+def _source(config: dict[str, Any]) -> str | None:
+    """The agent a transfer run started from, as its config.json names it."""
+    extra = config.get("extra")
+    init = extra.get("init") if isinstance(extra, dict) else None
+    return str(init) if init else None
+
+
+def _distinguishing(whats: list[dict[str, Any]]) -> list[str]:
     """The fields a label must name so that runs of one label but different configs part.
 
     A preset sets many fields at once, so where the preset differs, the fields it explains
@@ -142,7 +166,7 @@ def _distinguishing(whats: list[dict[str, str]]) -> list[str]:
     differ = [k for k in fields if len({w.get(k) for w in whats}) > 1]
     if "preset" not in differ:
         return differ
-    by_preset: dict[str | None, list[dict[str, str]]] = defaultdict(list)
+    by_preset: dict[Any, list[dict[str, Any]]] = defaultdict(list)
     for w in whats:
         by_preset[w.get("preset")].append(w)
     unexplained = [
@@ -172,19 +196,26 @@ def load_curves(run_dirs: list[Path]) -> dict[str, list[Curve]]:
     for run, label, config, curve in loaded:
         by_label[label].append((run, config, curve))
     groups: dict[str, list[Curve]] = defaultdict(list)
-    seeds: dict[str, dict[Any, Path]] = defaultdict(dict)
+    seeds: dict[str, dict[Any, tuple[Path, str | None]]] = defaultdict(dict)
     for label, runs in by_label.items():
         whats = [_what(config) for _, config, _ in runs]
         named = _distinguishing(whats)
         for (run, config, curve), what in zip(runs, whats, strict=True):
-            key = label + (" [" + ", ".join(f"{k}={what.get(k)}" for k in named) + "]" if named else "")
+            key = label + (
+                " [" + ", ".join(f"{k}={_shown(what.get(k))}" for k in named) + "]" if named else ""
+            )
             seed = config.get("seed")
             if isinstance(seed, int) and seed in seeds[key]:
+                other, other_source = seeds[key][seed]
+                source = _source(config)
+                why = "pass one of them"
+                if source != other_source:  # transfers of one seed from two agents
+                    why = f"they start from different agents ({source}, {other_source}): plot them apart"
                 raise ValueError(
-                    f"{run} and {seeds[key][seed]} are both seed {seed} of {key}: a curve's band is "
-                    "over distinct seeds, so pass one of them"
+                    f"{run} and {other} are both seed {seed} of {key}: a curve's band is over "
+                    f"distinct seeds; {why}"
                 )
-            seeds[key][seed] = run
+            seeds[key][seed] = (run, _source(config))
             groups[key].append(curve)
     return dict(groups)
 
@@ -213,7 +244,7 @@ def draw(ax: Axes, groups: dict[str, list[Curve]]) -> dict[str, dict]:
     """
     summary = {}
     for label, curves in sorted(groups.items()):
-        x = functools.reduce(np.intersect1d, (c[0] for c in curves))
+        x = functools.reduce(np.intersect1d, (c[0] for c in curves[1:]), np.unique(curves[0][0]))
         if x.size == 0:
             raise ValueError(
                 f"{label}: its {len(curves)} runs share no evaluated episode count, so they cannot "

@@ -134,7 +134,7 @@ class Session:
         in that tab too: a refusal shown only in a tab out of sight reads as a dead button."""
         self.show_message(text)
         if compare:
-            self.ui_b.eval_md.content = text
+            self.ui_b.note_md.content = text
 
     def show_message(self, text: str) -> None:
         self.ui.message.content = text
@@ -582,6 +582,7 @@ class Session:
 
     def _set_agent_b(self, name: str) -> None:
         """Show agent B beside A (same env), or stop comparing with "(none)"."""
+        self.ui_b.note_md.content = ""  # an earlier refusal is no longer news
         compared = self.compare is not None
         if compared:
             self.compare.remove()
@@ -614,6 +615,7 @@ class Session:
         """Score A and B on the same episodes without blocking the tab."""
         if self.policy is None or self.policy_b is None:
             raise ValueError("pick agent B (and agent A in Inspect) to evaluate both")
+        self.ui_b.note_md.content = ""
         name_a, name_b = str(self.agent_name), str(self.name_b)
         seed = int(self.rng.integers(0, 1_000_000))
         self.evaluation.start(

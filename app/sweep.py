@@ -279,6 +279,19 @@ def _read_spec(path: Path) -> dict[str, Any]:
     return spec
 
 
+def _one_spelling(run: RunSpec) -> RunSpec:
+    """`run` with its goal space named as TrainConfig names it (`OBJGRIP`, `obj-0.05` ->
+    `objgrip`, `obj`), so two spellings are one run dir. A run dir that an earlier version
+    named after the spec's own spelling is pointed out, never silently trained anew."""
+    named = dataclasses.replace(run, goal=run.config().goal)
+    if named.run_dir != run.run_dir and runstate.holds_run(run.run_dir) and not named.run_dir.exists():
+        raise ValueError(
+            f"{run.run_dir} holds this run under the goal spelling {run.goal!r}; goal spaces now have "
+            f"one spelling: rename it to continue it (mv {run.run_dir} {named.run_dir})"
+        )
+    return named
+
+
 def load_specs(paths: list[Path], sources: bool = True) -> list[list[RunSpec]]:
     """Several specs as one queue, in order: the groups of each, one after another.
 
@@ -315,11 +328,11 @@ def load_spec(path: Path, seen: set[Path] | None = None, sources: bool = True) -
         for values in itertools.product(*(axes[k] for k in AXES)):
             run = RunSpec(out=out, overrides=dict(overrides), **dict(zip(AXES, values, strict=True)))
             try:
-                if (
-                    sources and run.init is not None and not runstate.has_resume(run.run_dir)
-                ):  # a new run reads it
+                run = _one_spelling(run)
+                new_run = not runstate.has_resume(run.run_dir)
+                if sources and run.init is not None and new_run:  # only a new run reads its source
                     run = dataclasses.replace(run, init=_transfer_source(run.init, seen))
-                run = dataclasses.replace(run, goal=run.config().goal)  # one spelling, one run dir
+                run.config()
                 run.check_resumable()
             except ValueError as e:
                 raise ValueError(f"{where} ({run.name}): {e}") from None
@@ -423,24 +436,35 @@ def _run_local(run: RunSpec, shared: bool = False, kept: Path | None = None) -> 
             print(f"note: {run.name} goes on in bf16 as it began; {EMULATED}", file=sys.stderr, flush=True)
     run.run_dir.parent.mkdir(parents=True, exist_ok=True)
     log_path = run.run_dir.parent / f"{run.name}.log"
+    fresh = not run.run_dir.exists()
     with open(log_path, "ab") as log:
         env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE"}
-        child = subprocess.Popen(run.command(shared), stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env)
-        code = child.wait()
+        with subprocess.Popen(
+            run.command(shared), stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env
+        ) as child:
+            try:
+                code = child.wait()
+            except BaseException:  # as subprocess.call does: no child left training unwatched
+                child.kill()
+                raise
     # 143: the run was sent SIGTERM (a session's stop), saved and stopped; a rerun goes on with it
     if code == 0:
         return {"run": run.name, "status": "done"}
     if code == 143:
         return {"run": run.name, "status": "cancelled (saved; rerun the sweep to continue)"}
-    _record_early_failure(run, child.pid, code, log_path)
+    if fresh and code > 0:  # a signal (a negative code) is a stop, not a failure
+        _record_early_failure(run, child.pid, code, log_path)
     return {"run": run.name, "status": f"failed (exit {code}; see {log_path})"}
 
 
 def _record_early_failure(run: RunSpec, pid: int, code: int, log_path: Path) -> None:
-    """A child that died before its trainer wrote a record (a refused flag, a failed import)
-    leaves none; write one, so `--status` says "failed" rather than "not started"."""
-    if rundir.read_progress(run.run_dir).record:
-        return  # the trainer recorded how it ended
+    """A new run whose child exited with an error before its trainer wrote a record (a
+    refused flag, a failed import) leaves none; write one, so `--status` says "failed" rather
+    than "not started". Only for a run dir that did not exist before the launch and holds no
+    progress file now: never over a record, a damaged one included, nor into a directory
+    the child refused as someone else's."""
+    if (run.run_dir / rundir.PROGRESS).exists() or run.run_dir.is_symlink():
+        return
     with contextlib.suppress(OSError):
         run.run_dir.mkdir(parents=True, exist_ok=True)
         error = f"exited {code} before training began; see {log_path}"
@@ -459,14 +483,19 @@ def _report(futures: list[Future]) -> list[dict[str, Any]]:
     return out
 
 
-def check_devices(groups: list[list[RunSpec]]) -> None:
-    """Refuse a local sweep whose runs name a device this machine lacks, before any starts:
-    otherwise each run fails on its own, minutes apart. (A Ray cluster's nodes may have it.)"""
+def check_devices(groups: list[list[RunSpec]], kept: Path | None = None) -> None:
+    """Refuse a local sweep whose runs would train on a device this machine lacks, before any
+    starts: otherwise each run fails on its own, minutes apart. Only runs that will train
+    count, each on the device it will use (a resumed run keeps its config.json's). A Ray
+    cluster's nodes may have a device this one lacks, so its sweeps are not checked here."""
     for runs in groups:
         for run in runs:
+            if run.done() or kept_done(run, kept):
+                continue
             try:
-                check_device(run.config().device)
-            except ValueError as e:
+                resumed = runstate.has_resume(run.run_dir)
+                check_device(runstate.read_config(run.run_dir).device if resumed else run.config().device)
+            except (ValueError, ckpt.CheckpointError) as e:
                 raise ValueError(f"{run.name}: {e}") from None
 
 

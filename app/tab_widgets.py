@@ -158,6 +158,7 @@ class CompareWidgets:
     agent_b_dd: Any
     eval_n: Any
     eval_btn: Any
+    note_md: Any  # why the tab's last request was refused; the evaluation's own lines stay below
     eval_bar: Any
     eval_md: Any
 
@@ -171,6 +172,7 @@ class CompareWidgets:
             agent_b_dd=gui.add_dropdown("Agent B", options=["(none)"]),
             eval_n=gui.add_number("Episodes", initial_value=50, step=1),  # checked on Evaluate
             eval_btn=gui.add_button("Evaluate A and B"),
+            note_md=gui.add_markdown(""),
             eval_bar=gui.add_progress_bar(0.0, visible=False),
             eval_md=gui.add_markdown(
                 "Evaluate plays both agents on the same episodes, drawn as the env draws them."

@@ -227,7 +227,15 @@ def test_a_sweeps_runs_are_agents_one_level_down_and_no_further(tmp_path, tiny_c
         agents.path("runs/fig3/push-objgrip-futureactual-s0")
         == (runs / "fig3" / "push-objgrip-futureactual-s0").resolve()
     )
-    for name in ("runs/fig3/deeper/run", "runs/../x", "runs/fig3/../../x", "runs/linked/run"):
+    (runs / "alias").symlink_to(runs / "fig3")  # a link inside runs/: listed once, under its own name
+    assert list(agents.list()) == ["runs/fig3/push-objgrip-futureactual-s0"]
+    for name in (
+        "runs/fig3/deeper/run",
+        "runs/../x",
+        "runs/fig3/../../x",
+        "runs/linked/run",
+        "runs/job/inner",
+    ):
         with pytest.raises(ValueError):
             agents.path(name)
 
@@ -616,11 +624,15 @@ def test_compare_two_agents_side_by_side_and_evaluate_both(lab):
         s.enqueue(cmd.SetAgentB("pushandreach-all-futureactual"))  # another env's agent
         s.wait_idle()
         assert "Refused" in s.ui.message.content and s.compare is None
-        assert s.ui_b.eval_md.content == s.ui.message.content  # said in the Compare tab too
+        assert s.ui_b.note_md.content == s.ui.message.content  # said in the Compare tab too
+        assert f"{ra['success_rate']:.2f}" in s.ui_b.eval_md.content  # beside the last evaluation, kept
         s.ui_b.eval_n.value = 5000  # a bad count typed in Compare: refused there, not only in Inspect
         for cb in s.ui_b.eval_btn._impl.update_cb:
             cb(SimpleNamespace(client=object(), target=s.ui_b.eval_btn))
-        assert "Episodes must be in \\[1, 1000\\]" in s.ui_b.eval_md.content, s.ui_b.eval_md.content
+        assert "Episodes must be in \\[1, 1000\\]" in s.ui_b.note_md.content, s.ui_b.note_md.content
+        s.enqueue(cmd.SetAgentB("push-objgrip-futureactual"))
+        s.wait_idle()
+        assert s.ui_b.note_md.content == ""  # a request that went through clears the refusal
     finally:
         s.close()
 

@@ -448,6 +448,7 @@ def test_a_run_whose_dir_is_gone_but_whose_finished_curve_is_kept_is_not_trained
     assert lines[-1].startswith("1 of 2 runs done; 4 episodes to go")
 
     launched = []
+
     class Launched:  # a child that trains at once and exits 0
         def __init__(self, cmd, **kw):
             launched.append(cmd)
@@ -455,6 +456,12 @@ def test_a_run_whose_dir_is_gone_but_whose_finished_curve_is_kept_is_not_trained
 
         def wait(self):
             return 0
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
 
     monkeypatch.setattr(app.sweep.subprocess, "Popen", Launched)
     results = run_sweep([[first, second]], "local", workers=1, kept=kept)
@@ -584,3 +591,72 @@ def test_status_shows_a_panel_whose_transfer_sources_are_not_trained_yet(tmp_pat
     assert "not started" in capsys.readouterr().out
     assert main(["sweep", str(tmp_path / "transfer.json")]) == 2  # running it still checks the source
     assert "queue that spec first" in capsys.readouterr().err
+
+
+def test_a_field_missing_from_an_old_config_or_an_integer_float_is_no_new_curve(tmp_path):
+    points = [(100, 0.5)]
+    full = _curve_run(tmp_path, "full", points, seed=0, overlap=False, transitions_per_update=2.0)
+    old = _curve_run(tmp_path, "old", points, seed=1)  # written before overlap (and the rest) existed
+    typed = _curve_run(tmp_path, "typed", points, seed=2, transitions_per_update=2)  # a spec's integer
+    no_preset = _curve_run(tmp_path, "bare", points, seed=3, preset="paper")
+    assert {k: len(v) for k, v in load_curves([full, old, typed]).items()} == {"push OBJGRIP-fa": 3}
+    bare = tmp_path / "bare" / "config.json"  # a config with no preset is the paper's, as run_label reads it
+    bare.write_text(json.dumps({k: v for k, v in json.loads(bare.read_text()).items() if k != "preset"}))
+    assert set(load_curves([full, no_preset])) == {
+        "push OBJGRIP-fa [preset=cpu]",
+        "push OBJGRIP-fa [preset=paper]",
+    }
+
+
+def test_transfers_of_one_seed_from_two_agents_are_told_apart_in_the_refusal(tmp_path):
+    a = _curve_run(tmp_path, "a", [(100, 0.5)], seed=4, env="pushandreach", extra={"init": "runs/src-s0"})
+    b = _curve_run(tmp_path, "b", [(100, 0.5)], seed=4, env="pushandreach", extra={"init": "runs/src-s1"})
+    with pytest.raises(ValueError, match="start from different agents \\(runs/src-s1, runs/src-s0\\)"):
+        load_curves([a, b])
+
+
+def test_an_early_failure_is_recorded_only_for_a_run_dir_the_launch_made(tmp_path, monkeypatch):
+    import sys
+
+    ((first, second, third),) = load_spec(write_spec(tmp_path, tmp_path / "out", seeds=(0, 1, 2)))
+    ends = {first.name: "exit(3)", second.name: "exit(3)", third.name: "import os; os.kill(os.getpid(), 9)"}
+    monkeypatch.setattr(
+        app.sweep.RunSpec, "command", lambda self, shared=False: [sys.executable, "-c", ends[self.name]]
+    )
+    second.run_dir.mkdir(parents=True)
+    (second.run_dir / rundir.PROGRESS).write_text("{damaged")  # someone's record, unreadable: left alone
+    results = run_sweep([[first, second, third]], workers=1)
+    assert [r["status"].split(";")[0] for r in results] == [
+        "failed (exit 3",
+        "failed (exit 3",
+        "failed (exit -9",
+    ]
+    assert rundir.read_progress(first.run_dir).status == rundir.FAILED
+    assert (second.run_dir / rundir.PROGRESS).read_text() == "{damaged"
+    assert not third.run_dir.exists()  # a signal is a stop: nothing says it failed
+
+
+def test_the_device_check_skips_runs_that_will_not_train(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr("torch.cuda.is_available", lambda: False)
+    spec = json.loads(write_spec(tmp_path, tmp_path / "out", seeds=(0,)).read_text())
+    spec["groups"][0]["overrides"]["device"] = "cuda"
+    (tmp_path / "gpu.json").write_text(json.dumps(spec))
+    ((run,),) = load_spec(tmp_path / "gpu.json")
+    run.run_dir.mkdir(parents=True)  # finished on a GPU machine, looked at here
+    (run.run_dir / rundir.PROGRESS).write_text(
+        json.dumps({"status": "done", "episodes": 4, "total_episodes": 4})
+    )
+    app.sweep.check_devices([[run]])  # nothing to train: no refusal
+
+
+def test_a_run_dir_named_in_an_old_goal_spelling_is_pointed_out_not_retrained(tmp_path, finished):
+    import shutil
+
+    spec = json.loads(write_spec(tmp_path, tmp_path / "out", seeds=(0,)).read_text())
+    spec["groups"][0]["goal"] = "GRIP"
+    (tmp_path / "shout.json").write_text(json.dumps(spec))
+    shutil.copytree(
+        finished, tmp_path / "out" / "reach-GRIP-futureactual-s0"
+    )  # as an earlier version named it
+    with pytest.raises(ValueError, match="rename it to continue it \\(mv .*reach-GRIP-futureactual-s0 "):
+        load_spec(tmp_path / "shout.json")
