@@ -53,7 +53,7 @@ def run_label(config: dict[str, Any]) -> str:
         preset(config.get("preset", "paper"), config["env"], goal=config["goal"])
     except ValueError as e:  # unknown env, goal space or preset
         raise ValueError(f"{CONFIG}: {e}") from None
-    if extra.get("init"):
+    if _source(config):
         label += " (transfer)"
     return f"{config['env']} {label}"
 
