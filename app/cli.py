@@ -361,7 +361,8 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from app.sweep import check_devices, load_specs, run_sweep, status_lines
+    from app.sweep import check_devices, run_sweep, status_lines
+    from app.sweep_spec import load_specs
 
     groups = load_specs(args.spec, sources=not args.status)
     if args.status:
@@ -381,7 +382,7 @@ def _lab(args: argparse.Namespace) -> int:
     import time
 
     from app.access import LOOPBACK_HOSTS, TOKEN_ENV
-    from app.jobs import DEFAULT_AGENT
+    from app.agents import DEFAULT_AGENT
     from app.server import Lab
 
     if args.no_token and args.token:

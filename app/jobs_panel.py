@@ -20,7 +20,8 @@ from agent import rundir
 from agent.checkpoint import CheckpointError
 from agent.config import PRESETS, RELABEL_STRATEGIES
 from agent.goals import ENVS, default_goal, space_names
-from app.jobs import MAX_EPISODES, TRANSFER_ENVS, Agents, JobInfo, JobManager, JobSpec
+from app.agents import Agents
+from app.jobs import MAX_EPISODES, TRANSFER_ENVS, JobInfo, JobManager, JobSpec
 from app.markdown import code_block, escape
 from app.train_process import train_config
 from app.widgets import choice, on_user_update, whole_number

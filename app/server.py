@@ -14,7 +14,8 @@ from pathlib import Path
 import viser
 
 from app.access import LOOPBACK_HOSTS, TOKEN_PATTERN, AccessPolicy, guarded_viser, new_token
-from app.jobs import Agents, JobManager
+from app.agents import Agents
+from app.jobs import JobManager
 from app.paths import CHECKPOINTS, REPO
 from app.scene_cache import SceneCache
 from app.session import Session

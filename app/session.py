@@ -25,9 +25,10 @@ from agent.runstate import policy_stamp
 from app import commands as cmd
 from app import views
 from app.agent_card import agent_card
+from app.agents import Agents
 from app.belief_layers import BeliefLayers
 from app.compare import CompareView, PairEvaluation, evaluation_table, verdicts
-from app.jobs import Agents, JobManager
+from app.jobs import JobManager
 from app.jobs_panel import JobsPanel
 from app.markdown import escape
 from app.placing import Placement, part_label

@@ -14,8 +14,9 @@ from agent.checkpoint import CheckpointError
 from agent.goals import ENVS
 from app import commands as cmd
 from app.agent_card import agent_card
+from app.agents import Agents, safe_child
 from app.belief_layers import MISSED, REACHED
-from app.jobs import Agents, JobSpec, safe_child
+from app.jobs import JobSpec
 from app.markdown import escape
 from app.server import Lab
 from app.session import Session

@@ -11,8 +11,8 @@ from agent import rundir
 from agent import ship as shipping
 from agent.evaluate import evaluate_policy
 from agent.policy import load_policy
+from app.agents import Agents
 from app.cli import main
-from app.jobs import Agents
 from tests.conftest import snapshot
 
 NAME = "reach-grip-futureactual"

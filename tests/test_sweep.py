@@ -7,11 +7,13 @@ import numpy as np
 import pytest
 
 import app.sweep
+import app.sweep_spec
 from agent import rundir, runstate
 from agent.labels import paper_label, parse_label
 from app.cli import main
 from app.plot import load_curves, plot
-from app.sweep import load_spec, run_sweep
+from app.sweep import run_sweep
+from app.sweep_spec import load_spec
 from tests.conftest import REPO
 
 TINY = {
@@ -164,11 +166,11 @@ def test_every_shipped_experiment_spec_expands_to_valid_runs(spec, monkeypatch):
     # A transfer starts from a checkpoint that exists, a run of an earlier group (load_spec
     # checks both), or a run of another shipped spec, which a fresh clone has not trained:
     # those count as present here, and nothing else does.
-    real, runs = app.sweep.ckpt.resolve_checkpoint, REPO / "runs"
+    real, runs = app.sweep_spec.ckpt.resolve_checkpoint, REPO / "runs"
     untrained = lambda p: p if p.is_relative_to(runs) else real(p)  # noqa: E731
-    monkeypatch.setattr(app.sweep.ckpt, "resolve_checkpoint", untrained)
+    monkeypatch.setattr(app.sweep_spec.ckpt, "resolve_checkpoint", untrained)
     others = {r.run_dir for other in SPECS if other != spec for g in load_spec(other) for r in g}
-    monkeypatch.setattr(app.sweep.ckpt, "resolve_checkpoint", lambda p: p if p in others else real(p))
+    monkeypatch.setattr(app.sweep_spec.ckpt, "resolve_checkpoint", lambda p: p if p in others else real(p))
     groups = load_spec(spec)
     runs_here = [r for g in groups for r in g]
     assert runs_here and len({r.run_dir for r in runs_here}) == len(runs_here)
@@ -391,7 +393,7 @@ def test_several_specs_run_as_one_queue_checked_before_anything_starts(tmp_path,
     assert main(["sweep", str(first), str(broken)]) == 2  # the last spec's typo, before any run
     assert "broken.json" in capsys.readouterr().err and not (tmp_path / "a").exists()
     with pytest.raises(ValueError, match="appears twice in the queue"):
-        app.sweep.load_specs([first, first])
+        app.sweep_spec.load_specs([first, first])
     assert main(["sweep", str(first), str(second), "--workers", "1"]) == 0
     assert [
         rundir.read_progress(d).finished(2)
@@ -433,7 +435,7 @@ def test_a_run_whose_dir_is_gone_but_whose_finished_curve_is_kept_is_not_trained
     kept = tmp_path / "curves"
 
     def keep(run, **changes):  # what bench/figures.py leaves: config, curve, progress
-        d = app.sweep.kept_curve(run, kept)
+        d = app.sweep_spec.kept_curve(run, kept)
         d.mkdir(parents=True)
         (d / rundir.CONFIG).write_text(json.dumps({**run.config().to_json(), **changes}))
         (d / rundir.METRICS).write_text(json.dumps({"episodes": 4, "test_success": 1.0}) + "\n")
@@ -441,8 +443,8 @@ def test_a_run_whose_dir_is_gone_but_whose_finished_curve_is_kept_is_not_trained
 
     keep(first)
     keep(second, gamma=0.9)  # another config (a spec edited since): not this run
-    assert app.sweep.kept_done(first, kept) and not app.sweep.kept_done(second, kept)
-    assert not app.sweep.kept_done(first, None)  # only when asked
+    assert app.sweep_spec.kept_done(first, kept) and not app.sweep_spec.kept_done(second, kept)
+    assert not app.sweep_spec.kept_done(first, None)  # only when asked
     lines = app.sweep.status_lines([[first, second]], kept)
     assert "done (kept)" in lines[1] and "not started" in lines[2]
     assert lines[-1].startswith("1 of 2 runs done; 4 episodes to go")
@@ -470,7 +472,7 @@ def test_a_run_whose_dir_is_gone_but_whose_finished_curve_is_kept_is_not_trained
 
     first.run_dir.mkdir(parents=True)  # a run dir that holds anything wins: it may be growing
     (first.run_dir / rundir.PROGRESS).write_text(json.dumps({"status": "running", "episodes": 2}))
-    assert not app.sweep.kept_done(first, kept)
+    assert not app.sweep_spec.kept_done(first, kept)
 
 
 def test_a_run_begun_in_bf16_elsewhere_goes_on_here_unless_the_spec_names_a_precision(tmp_path, monkeypatch):
@@ -558,7 +560,7 @@ def test_a_run_that_dies_before_training_is_failed_with_its_log_named(tmp_path, 
 
     ((run,),) = load_spec(write_spec(tmp_path, tmp_path / "out", seeds=(0,)))
     monkeypatch.setattr(
-        app.sweep.RunSpec, "command", lambda self, shared=False: [sys.executable, "-c", "exit(3)"]
+        app.sweep_spec.RunSpec, "command", lambda self, shared=False: [sys.executable, "-c", "exit(3)"]
     )
     (result,) = run_sweep([[run]], workers=1)
     log = tmp_path / "out" / f"{run.name}.log"
@@ -621,7 +623,7 @@ def test_an_early_failure_is_recorded_only_for_a_run_dir_the_launch_made(tmp_pat
     ((first, second, third),) = load_spec(write_spec(tmp_path, tmp_path / "out", seeds=(0, 1, 2)))
     ends = {first.name: "exit(3)", second.name: "exit(3)", third.name: "import os; os.kill(os.getpid(), 9)"}
     monkeypatch.setattr(
-        app.sweep.RunSpec, "command", lambda self, shared=False: [sys.executable, "-c", ends[self.name]]
+        app.sweep_spec.RunSpec, "command", lambda self, shared=False: [sys.executable, "-c", ends[self.name]]
     )
     second.run_dir.mkdir(parents=True)
     (second.run_dir / rundir.PROGRESS).write_text("{damaged")  # someone's record, unreadable: left alone
