@@ -35,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from agent.config import TrainConfig, preset  # noqa: E402
 from agent.train import Trainer  # noqa: E402
-from app.cli import OVERRIDABLE, field_type  # noqa: E402
+from app.cli_train import OVERRIDABLE, field_type  # noqa: E402
 from app.plot import save_figure  # noqa: E402
 from bench.results import write_block  # noqa: E402
 
