@@ -1,9 +1,11 @@
 """`protoge train`: its flags, the TrainConfig they make, and the loop's terminal shell.
 
-A new run takes the preset's values with the flags given on top; `--resume` goes on with
-the run's own config.json and refuses any flag that would change what it learns. The
-training loop itself is `agent.train.Trainer`; what lives here is what a terminal needs
-around it: the bar, Ctrl-C and SIGTERM as "save and stop", and errors in one line.
+A new run takes the preset's values with the flags given on top. `--resume` goes on with
+the run's own config.json and refuses any flag that would change what it learns: a resumed
+run must be the experiment it began as, or its curve means neither. The loop itself is
+`agent.train.Trainer`, shared with the lab's jobs and sweeps (which run this command); what
+lives here is only what a terminal needs around it: a bar whose rate leaves the warm-up out,
+and Ctrl-C or SIGTERM as "save at the end of this batch and stop", so no stop loses a run.
 """
 
 from __future__ import annotations

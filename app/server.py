@@ -1,7 +1,7 @@
 """The lab's server: one viser server, access checks, one `Session` per browser tab.
 
-Tabs are independent (`app.session`); jobs and trained agents are shared, read back
-from the runs directory (`app.jobs`); each env's scene is built once (`app.scene_cache`).
+Tabs are independent (`app.session`); jobs (`app.jobs`) and trained agents (`app.agents`)
+are shared, read back from disk; each env's scene is built once (`app.scene_cache`).
 """
 
 from __future__ import annotations

@@ -9,8 +9,9 @@ A spec is JSON:
 
 Each value may be a list (the grid's axes) or a single value; each run of the product is
 a `RunSpec`, which knows its run directory, its `protoge train` command and whether it is
-done. Every error names the file, the group and the key, so a typo in the last spec of a
-queue costs nothing.
+done. Every spec of a queue is read and checked here before any run starts (a typo in the
+last one would otherwise surface hours in), and an error names the file and, where it lies
+in one, the group and the key.
 """
 
 from __future__ import annotations

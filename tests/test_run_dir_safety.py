@@ -37,6 +37,14 @@ def test_resume_refuses_a_flag_that_would_change_the_run(run, flags, word, capsy
     assert snapshot(run) == before  # config.json and metrics.jsonl as they were
 
 
+def test_a_new_run_into_a_run_dir_is_refused_and_points_at_resume(run, capsys):
+    before = snapshot(run)
+    assert main(["train", "--env", "reach", "--no-progress", "--out", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"error: {run} already holds a run; use --resume {run} or another --out\n", err
+    assert snapshot(run) == before
+
+
 def test_resume_offers_init_only_where_the_networks_would_fit(run, capsys):
     # --init carries the weights over: fine for another seed, not for the paper's wider nets.
     assert main(["train", "--resume", str(run), "--no-progress", "--seed", "3"]) == 2
