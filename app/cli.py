@@ -73,7 +73,9 @@ def _ship(args: argparse.Namespace) -> int:
 def _plot(args: argparse.Namespace) -> int:
     from app.plot import plot
 
-    summary = plot(args.runs, args.out, args.title)
+    summary = plot(
+        args.runs, args.out, args.title, frozenset({"amp"}) if args.pool_precision else frozenset()
+    )
     print(json.dumps({"out": str(args.out), "curves": summary}))
     return 0
 
@@ -188,6 +190,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--out", type=Path, required=True, help="figure file: .png, .svg or .pdf")
     p.add_argument("--title", default=None, help="title above the axes (wrapped to fit)")
+    p.add_argument(
+        "--pool-precision",
+        action="store_true",
+        help="bf16 and fp32 runs of one configuration are seeds of one curve (default: two curves, "
+        "[amp=bf16] and [amp=none]; the cpu preset picks its precision by the machine)",
+    )
     p = sub.add_parser("sweep", help="run a grid of training runs (local process pool or Ray)")
     p.add_argument(
         "spec",

@@ -29,6 +29,7 @@ loss draws the same panels, plus whatever has finished since.
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -205,14 +206,35 @@ def kept_runs(
     return [d for d in kept if growth(d)[0]], unfinished
 
 
-def precisions(runs: list[Path]) -> str:
-    """The precisions the runs computed in ("fp32", "bf16 and fp32"): a figure's labels name
-    one only where runs of a configuration differ in it, and the `cpu` preset's depends on
-    the machine (bf16 where the CPU has bf16 units)."""
-    names = {
-        "bf16" if rundir.read_json_object(d / rundir.CONFIG).get("amp") == "bf16" else "fp32" for d in runs
-    }
-    return " and ".join(sorted(names))
+def precisions(runs: list[Path]) -> dict[str, list[str]]:
+    """The runs by the precision they computed in ("bf16", "fp32"): the `cpu` preset's depends
+    on the machine (bf16 where the CPU has bf16 units), and sessions ran on several."""
+    by: dict[str, list[str]] = {}
+    for d in runs:
+        amp = rundir.read_json_object(d / rundir.CONFIG).get("amp")
+        by.setdefault("bf16" if amp == "bf16" else "fp32", []).append(d.name)
+    return dict(sorted(by.items()))
+
+
+def precision_free(spec: str) -> bool:
+    """Whether the panel's spec leaves the precision to the machine (no group sets `amp`):
+    then its bf16 and fp32 runs are seeds of one configuration, as its sweep counts them."""
+    groups = json.loads((ROOT / spec).read_text())["groups"]
+    return not any("amp" in g.get("overrides", {}) for g in groups)
+
+
+def precision_line(runs: list[Path], pooled: bool) -> str:
+    """What the table says of the runs' arithmetic: one precision, or which run had which."""
+    by = precisions(runs)
+    if len(by) == 1:
+        return f"The runs computed in {next(iter(by))}"
+    fewer = min(by, key=lambda k: len(by[k]))
+    how = (
+        "the spec leaves the precision to the machine, so they are seeds of one configuration"
+        if pooled
+        else "drawn apart"
+    )
+    return f"The runs computed in {' and '.join(by)} ({fewer}: {', '.join(by[fewer])}; {how})"
 
 
 def trained(runs: list[Path]) -> str:
@@ -229,12 +251,13 @@ def block(runs: tuple[str, ...], png: str, title: str, spec: str) -> list[str] |
     finished, growing_dirs = kept_runs(runs)
     if not finished:
         return None
-    summary = plot(finished, ROOT / png, title)
+    pooled = precision_free(spec)
+    summary = plot(finished, ROOT / png, title, frozenset({"amp"}) if pooled else frozenset())
     lines = [
         f"![{title}]({Path(png).name})",
         "",
         f"Runs: `protoge sweep {spec} --workers 2`; plot and table: `python bench/figures.py`.",
-        f"The runs computed in {precisions(finished)} and trained {trained(finished)}.",
+        f"{precision_line(finished, pooled)} and trained {trained(finished)}.",
         "Episodes until the 24-episode coarse test success first reached 0.5 / 0.9, per seed",
         "('-': not within the episodes run).",
         "",

@@ -93,15 +93,28 @@ def test_a_finished_run_of_another_config_under_a_kept_name_leaves_the_kept_curv
     assert "another config" in capsys.readouterr().out
 
 
-def test_a_panel_says_which_precisions_its_runs_computed_in(tmp_path):
-    from bench.figures import precisions
+def test_a_panel_pools_precisions_only_where_its_spec_leaves_them_to_the_machine(tmp_path):
+    from app.plot import load_curves
+    from bench.figures import precision_free, precision_line
 
     fp32 = make_run(tmp_path, "push-objgrip-future-s0", "done", 400)
     bf16 = make_run(tmp_path, "push-objgrip-future-s1", "done", 400)
     config = json.loads((bf16 / "config.json").read_text())
-    (bf16 / "config.json").write_text(json.dumps({**config, "amp": "bf16"}))
-    assert precisions([fp32]) == "fp32" and precisions([bf16]) == "bf16"
-    assert precisions([fp32, bf16]) == "bf16 and fp32"
+    (bf16 / "config.json").write_text(json.dumps({**config, "amp": "bf16", "seed": 1}))
+    assert precision_line([fp32], pooled=True) == "The runs computed in fp32"
+    assert precision_line([fp32, bf16], pooled=True) == (
+        "The runs computed in bf16 and fp32 (bf16: push-objgrip-future-s1; the spec leaves the "
+        "precision to the machine, so they are seeds of one configuration)"
+    )
+    # The spec decides: one that leaves amp to the preset pools; one that sets it draws apart.
+    free, pinned = tmp_path / "free.json", tmp_path / "pinned.json"
+    free.write_text(json.dumps({"out": "runs/panel", "groups": [{"overrides": {"eval_every": 100}}]}))
+    pinned.write_text(json.dumps({"out": "runs/panel", "groups": [{"overrides": {"amp": "bf16"}}]}))
+    assert precision_free(str(free)) and not precision_free(str(pinned))
+    assert {k: len(v) for k, v in load_curves([fp32, bf16], frozenset({"amp"})).items()} == {
+        "push OBJGRIP-f": 2
+    }
+    assert set(load_curves([fp32, bf16])) == {"push OBJGRIP-f [amp=bf16]", "push OBJGRIP-f [amp=none]"}
 
 
 def test_a_panel_says_how_long_its_runs_trained(tmp_path):
