@@ -73,9 +73,7 @@ def _ship(args: argparse.Namespace) -> int:
 def _plot(args: argparse.Namespace) -> int:
     from app.plot import plot
 
-    summary = plot(
-        args.runs, args.out, args.title, frozenset({"amp"}) if args.pool_precision else frozenset()
-    )
+    summary = plot(args.runs, args.out, args.title, args.pool_precision)
     print(json.dumps({"out": str(args.out), "curves": summary}))
     return 0
 

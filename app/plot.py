@@ -67,8 +67,9 @@ NOT_THE_CURVE = frozenset({"seed", "episodes", "eval_every", "eval_episodes", "e
 Curve = tuple[np.ndarray, np.ndarray]
 
 
-def _what(config: dict[str, Any], pooled: frozenset[str] = frozenset()) -> dict[str, Any]:
-    """The fields that say which curve a run belongs to (less `pooled`), comparable across versions.
+def _what(config: dict[str, Any], pool_precision: bool = False) -> dict[str, Any]:
+    """The fields that say which curve a run belongs to (less `amp` when pooling precisions),
+    comparable across versions.
 
     A field a run's config.json lacks (written before the field existed) takes its preset's
     value, as the run had it; numbers compare as numbers (a spec's `2` is the preset's `2.0`).
@@ -78,7 +79,11 @@ def _what(config: dict[str, Any], pooled: frozenset[str] = frozenset()) -> dict[
     # amp="none": a run written before the field computed in fp32, wherever it is drawn now
     base = preset(name, config["env"], goal=config["goal"], amp="none").to_json()
     merged = {**base, **config, "preset": name, "goal": canonical_space_name(config["env"], config["goal"])}
-    return {k: _comparable(v) for k, v in merged.items() if k not in NOT_THE_CURVE | pooled}
+    return {
+        k: _comparable(v)
+        for k, v in merged.items()
+        if k not in NOT_THE_CURVE and not (pool_precision and k == "amp")
+    }
 
 
 def _comparable(value: Any) -> Any:
@@ -177,7 +182,7 @@ def _distinguishing(whats: list[dict[str, Any]]) -> list[str]:
     return ["preset", *unexplained]
 
 
-def load_curves(run_dirs: list[Path], pooled: frozenset[str] = frozenset()) -> dict[str, list[Curve]]:
+def load_curves(run_dirs: list[Path], pool_precision: bool = False) -> dict[str, list[Curve]]:
     """label -> [(episodes, test_success)] per run (seed); runs not yet evaluated are left out.
 
     Runs of one env, goal space and relabelling that differ in any other learning field
@@ -186,9 +191,9 @@ def load_curves(run_dirs: list[Path], pooled: frozenset[str] = frozenset()) -> d
     computes in bf16 or fp32 by the machine (`agent.precision.native_bf16`), so a label must
     not depend on where it is drawn, yet such runs are two curves, not two seeds of one. Two
     runs of one curve with the same seed are refused: a band is over seeds, and a run passed
-    twice (or a shipped copy beside its run) would count as two. Fields in `pooled` make no
-    new curve either: a panel of a sweep that left the precision to the machine pools its
-    bf16 and fp32 seeds, as the sweep itself counts them as one run (`RunSpec.precision_free`).
+    twice (or a shipped copy beside its run) would count as two. With `pool_precision`, bf16
+    and fp32 runs are seeds of one curve: a panel of a sweep that left the precision to the
+    machine pools them, as the sweep itself counts them as one run (`RunSpec.precision_free`).
 
     A path that does not exist or holds no run, and a run whose files are damaged, is a
     ValueError naming it.
@@ -200,7 +205,7 @@ def load_curves(run_dirs: list[Path], pooled: frozenset[str] = frozenset()) -> d
     groups: dict[str, list[Curve]] = defaultdict(list)
     seeds: dict[str, dict[Any, tuple[Path, str | None]]] = defaultdict(dict)
     for label, runs in by_label.items():
-        whats = [_what(config, pooled) for _, config, _ in runs]
+        whats = [_what(config, pool_precision) for _, config, _ in runs]
         named = _distinguishing(whats)
         for (run, config, curve), what in zip(runs, whats, strict=True):
             key = label + (
@@ -288,7 +293,7 @@ def save_figure(fig: Figure, out: Path, dpi: int) -> None:
 
 
 def plot(
-    run_dirs: list[Path], out: Path, title: str | None = None, pooled: frozenset[str] = frozenset()
+    run_dirs: list[Path], out: Path, title: str | None = None, pool_precision: bool = False
 ) -> dict[str, dict]:
     """Mean and min/max band over seeds per label (`load_curves` says which runs are seeds of
     one); returns a summary per label."""
@@ -299,7 +304,7 @@ def plot(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    groups = load_curves(run_dirs, pooled)
+    groups = load_curves(run_dirs, pool_precision)
     if not groups:
         raise ValueError(
             "nothing to plot: no run among the given paths has an evaluation in metrics.jsonl yet"

@@ -252,7 +252,7 @@ def block(runs: tuple[str, ...], png: str, title: str, spec: str) -> list[str] |
     if not finished:
         return None
     pooled = precision_free(spec)
-    summary = plot(finished, ROOT / png, title, frozenset({"amp"}) if pooled else frozenset())
+    summary = plot(finished, ROOT / png, title, pooled)
     lines = [
         f"![{title}]({Path(png).name})",
         "",

@@ -111,7 +111,7 @@ def test_a_panel_pools_precisions_only_where_its_spec_leaves_them_to_the_machine
     free.write_text(json.dumps({"out": "runs/panel", "groups": [{"overrides": {"eval_every": 100}}]}))
     pinned.write_text(json.dumps({"out": "runs/panel", "groups": [{"overrides": {"amp": "bf16"}}]}))
     assert precision_free(str(free)) and not precision_free(str(pinned))
-    assert {k: len(v) for k, v in load_curves([fp32, bf16], frozenset({"amp"})).items()} == {
+    assert {k: len(v) for k, v in load_curves([fp32, bf16], pool_precision=True).items()} == {
         "push OBJGRIP-f": 2
     }
     assert set(load_curves([fp32, bf16])) == {"push OBJGRIP-f [amp=bf16]", "push OBJGRIP-f [amp=none]"}
