@@ -25,6 +25,7 @@ from agent import checkpoint as ckpt
 from agent import rundir, runstate
 from agent.precision import EMULATED, check_device, native_bf16
 from app.paths import REPO
+from app.sweep_bar import SweepBar
 from app.sweep_spec import RunSpec, kept_curve, kept_done
 
 
@@ -158,12 +159,12 @@ def _record_early_failure(run: RunSpec, pid: int, code: int, log_path: Path) -> 
         ckpt.atomic_write_json(run.run_dir / rundir.PROGRESS, record)
 
 
-def _report(futures: list[Future]) -> list[dict[str, Any]]:
+def _report(futures: list[Future], bar: SweepBar) -> list[dict[str, Any]]:
     """Each run's result, printed in the spec's order as they finish."""
     out = []
     for f in futures:
         out.append(f.result())
-        print(json.dumps(out[-1]), flush=True)
+        bar.write(json.dumps(out[-1]))
     return out
 
 
@@ -200,15 +201,16 @@ def run_sweep(
         # workers leave no core idle; only a group that starts from a checkpoint (`init`,
         # perhaps an earlier group's run) waits for every run before it.
         run = functools.partial(_run_local, shared=shared, kept=kept)
-        with ThreadPoolExecutor(workers) as pool:
+        to_train = [r for g in groups for r in g if not (r.done() or kept_done(r, kept))]
+        with ThreadPoolExecutor(workers) as pool, SweepBar(to_train) as bar:
             try:
                 pending: list[Future] = []
                 for runs in groups:
                     if any(r.init is not None for r in runs):
-                        results += _report(pending)
+                        results += _report(pending, bar)
                         pending = []
                     pending += [pool.submit(run, r) for r in runs]
-                results += _report(pending)
+                results += _report(pending, bar)
             except BaseException:  # Ctrl-C or a failed launch: start nothing more
                 pool.shutdown(wait=False, cancel_futures=True)
                 raise

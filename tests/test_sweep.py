@@ -254,9 +254,15 @@ def test_runs_that_share_the_machine_keep_to_one_thread(tmp_path):
     assert run_sweep([[grown]], "local", workers=2)[0]["status"] == "done"
 
 
-def test_a_free_worker_takes_the_next_groups_run_but_a_transfer_waits(monkeypatch):
-    import threading
+def _fake_run(tmp_path, name, init=None):
+    """What run_sweep reads of a run when `_run_local` is faked: its name, source and budget."""
     from types import SimpleNamespace
+
+    return SimpleNamespace(name=name, init=init, episodes=1, run_dir=tmp_path / name, done=lambda: False)
+
+
+def test_a_free_worker_takes_the_next_groups_run_but_a_transfer_waits(monkeypatch, tmp_path):
+    import threading
 
     events, c_started = [], threading.Event()
 
@@ -270,17 +276,16 @@ def test_a_free_worker_takes_the_next_groups_run_but_a_transfer_waits(monkeypatc
         return {"run": run.name, "status": "done", "shared": shared}
 
     monkeypatch.setattr(app.sweep, "_run_local", fake)
-    a, b, c = (SimpleNamespace(name=n, init=None) for n in "abc")
-    t = SimpleNamespace(name="t", init="runs/x/c")  # starts from a run before it
+    a, b, c = (_fake_run(tmp_path, n) for n in "abc")
+    t = _fake_run(tmp_path, "t", init="runs/x/c")  # starts from a run before it
     results = run_sweep([[a, b], [c], [t]], "local", workers=2)
     assert [r["run"] for r in results] == ["a", "b", "c", "t"]  # reported in the spec's order
     assert all(r["shared"] for r in results)
     assert events.index(("start", "t")) > max(events.index(("end", n)) for n in "abc")
 
 
-def test_a_failed_launch_starts_no_further_runs(monkeypatch):
+def test_a_failed_launch_starts_no_further_runs(monkeypatch, tmp_path):
     import time
-    from types import SimpleNamespace
 
     started = []
 
@@ -292,10 +297,7 @@ def test_a_failed_launch_starts_no_further_runs(monkeypatch):
         return {"run": run.name, "status": "done"}
 
     monkeypatch.setattr(app.sweep, "_run_local", fake)
-    groups = [
-        [SimpleNamespace(name=n, init=None) for n in "ab"],
-        [SimpleNamespace(name=n, init=None) for n in "cdef"],
-    ]
+    groups = [[_fake_run(tmp_path, n) for n in "ab"], [_fake_run(tmp_path, n) for n in "cdef"]]
     with pytest.raises(OSError, match="cannot start"):
         run_sweep(groups, "local", workers=2)
     assert len(started) <= 3, started  # a, and what the two workers had already begun
