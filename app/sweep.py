@@ -168,6 +168,12 @@ def _report(futures: list[Future], bar: SweepBar) -> list[dict[str, Any]]:
     return out
 
 
+def will_train(run: RunSpec, kept: Path | None) -> bool:
+    """Whether a sweep trains `run` (not done here, nor by a kept curve): the runs that the
+    device check and the bar count."""
+    return not (run.done() or kept_done(run, kept))
+
+
 def check_devices(groups: list[list[RunSpec]], kept: Path | None = None) -> None:
     """Refuse a local sweep whose runs would train on a device this machine lacks, before any
     starts: otherwise each run fails on its own, minutes apart. Only runs that will train
@@ -175,7 +181,7 @@ def check_devices(groups: list[list[RunSpec]], kept: Path | None = None) -> None
     cluster's nodes may have a device this one lacks, so its sweeps are not checked here."""
     for runs in groups:
         for run in runs:
-            if run.done() or kept_done(run, kept):
+            if not will_train(run, kept):
                 continue
             try:
                 resumed = runstate.has_resume(run.run_dir)
@@ -201,7 +207,7 @@ def run_sweep(
         # workers leave no core idle; only a group that starts from a checkpoint (`init`,
         # perhaps an earlier group's run) waits for every run before it.
         run = functools.partial(_run_local, shared=shared, kept=kept)
-        to_train = [r for g in groups for r in g if not (r.done() or kept_done(r, kept))]
+        to_train = [r for g in groups for r in g if will_train(r, kept)]
         with ThreadPoolExecutor(workers) as pool, SweepBar(to_train) as bar:
             try:
                 pending: list[Future] = []
