@@ -1,7 +1,6 @@
 """Did a rerun reproduce a run? Compare two runs' metrics.jsonl evaluation by evaluation.
 
-    .venv/bin/python bench/same_curve.py checkpoints/slide-obj-0.03-futureactual \
-        runs/fig3-slide/slide-obj-0.03-futureactual-s0
+    .venv/bin/python bench/same_curve.py runs/fig3-slide/slide-obj-0.03-futureactual-s0 RERUN_DIR
 
 Training is deterministic for a given config and seed on one machine (`tests/test_agent.py`
 checks resume against an uninterrupted run), so a rerun should match to the last digit in
