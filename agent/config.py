@@ -111,7 +111,10 @@ class TrainConfig:
     epsilon: float = 0.3
     """Probability of a uniformly random exploration action."""
     warmup_transitions: int = 5000
-    """Random-action transitions collected before learning starts."""
+    """Random-action transitions collected before learning starts. Not in the paper: the
+    authors' later library (mrl's ProtoGE config) explores 5,000 steps at random first, and
+    without it the first updates see a buffer of a few episodes. A transfer (`--init`) run
+    takes the same warm-up as scratch, so both arms of Figure 4 start alike."""
     buffer_transitions: int = 1_000_000
     clip_obs: float = 5.0
     """Normalized inputs are clipped to [-clip_obs, clip_obs]."""
@@ -190,7 +193,8 @@ EXECUTION_FIELDS = ("threads", "device", "actor_thread")
 
 
 def paper(env: str = "push", **overrides: Any) -> TrainConfig:
-    """Exactly the paper's settings (section 3, 'Implementation Highlights')."""
+    """The paper's settings (section 3, 'Implementation Highlights'); the random warm-up
+    (`warmup_transitions`) is the one field the paper does not state."""
     base = dict(
         env=env,
         preset="paper",
