@@ -193,8 +193,9 @@ EXECUTION_FIELDS = ("threads", "device", "actor_thread")
 
 
 def paper(env: str = "push", **overrides: Any) -> TrainConfig:
-    """The paper's settings (section 3, 'Implementation Highlights'); the random warm-up
-    (`warmup_transitions`) is the one field the paper does not state."""
+    """The paper's settings (section 3, 'Implementation Highlights'; the rest as in Plappert
+    et al., as the paper says), except the random warm-up (`warmup_transitions`), which is in
+    neither: it follows the authors' later library."""
     base = dict(
         env=env,
         preset="paper",
