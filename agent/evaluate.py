@@ -9,6 +9,7 @@ import numpy as np
 from agent.envs import EPISODE_STEPS, make_env
 from agent.goals import GoalSpace, coarse_space_name, goal_space
 from agent.policy import Policy
+from agent.stats import wilson_interval
 
 
 def run_episodes(
@@ -67,7 +68,8 @@ def evaluate_policy(
     """Success rate and mean final distance of `policy` on the unmodified env.
 
     Episode k starts from `reset(seed=seed + k)`: start state and goal as the env draws
-    them, so two policies evaluated with one seed face the same episodes.
+    them, so two policies evaluated with one seed face the same episodes. The rate comes
+    with its 95 % Wilson interval (`success_ci95`), so a score is read with its noise.
     """
     if episodes < 1:
         raise ValueError(f"an evaluation needs at least 1 episode, got {episodes}")
@@ -82,4 +84,11 @@ def evaluate_policy(
     finally:
         for e in envs:
             e.close()
-    return {"env": policy.env, "goal_space": policy.space.name, **result, "seed": seed}
+    interval = wilson_interval(round(result["success_rate"] * result["episodes"]), result["episodes"])
+    return {
+        "env": policy.env,
+        "goal_space": policy.space.name,
+        **result,
+        "success_ci95": [round(v, 4) for v in interval],
+        "seed": seed,
+    }

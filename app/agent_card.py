@@ -14,6 +14,7 @@ import numpy as np
 
 from agent import rundir
 from agent.labels import paper_label
+from agent.stats import wilson_interval
 from app.markdown import escape
 
 EVAL = "eval.json"
@@ -24,6 +25,18 @@ class AgentCard:
     markdown: str
     episodes: np.ndarray  # (K,) curve x: training episodes at each evaluation
     success: np.ndarray  # (K,) coarse test success there
+
+
+def _interval(rate: float, episodes: Any) -> str:
+    """The score's 95 % interval, worked out from the rate and the episodes (eval.json files
+    older than `success_ci95` have both), or nothing where the file's numbers make none."""
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        return ""
+    successes = rate * episodes
+    if not 0 <= successes <= episodes or abs(successes - round(successes)) > 1e-6:
+        return ""
+    lo, hi = wilson_interval(round(successes), episodes)
+    return f" (95 % interval {lo:.2f}-{hi:.2f})"
 
 
 def _text(d: dict[str, Any], key: str, missing: str = "?") -> str:
@@ -78,7 +91,8 @@ def agent_card(name: str, directory: Path, meta: dict[str, Any]) -> AgentCard:
         ev, rows = {}, [*rows, f"eval.json unreadable ({escape(str(e))})"]
     if isinstance(ev.get("success_rate"), int | float):
         rows.append(
-            f"coarse success **{ev['success_rate']:.3g}** on {_text(ev, 'episodes')} episodes "
+            f"coarse success **{ev['success_rate']:.3g}** on {_text(ev, 'episodes')} episodes"
+            f"{_interval(ev['success_rate'], ev.get('episodes'))} "
             f"of the unmodified env (seed {_text(ev, 'seed')}; `protoge eval`)"
         )
     metrics = rundir.read_metrics(directory / rundir.METRICS)

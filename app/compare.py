@@ -15,6 +15,7 @@ import numpy as np
 
 from agent.evaluate import evaluate_policy
 from agent.policy import Policy
+from agent.stats import mcnemar_p
 from app.markdown import escape
 from app.scene_cache import EnvScene
 from app.simulator import Rollout
@@ -67,12 +68,23 @@ def verdicts(a: Rollout, b: Rollout, k: int) -> str:
 def evaluate_pair(
     a: Policy, b: Policy, episodes: int, seed: int, progress: Callable[[float], None]
 ) -> tuple[dict, dict]:
-    """Coarse success of both agents on the same `episodes` episodes; progress in [0, 1]."""
+    """Coarse success of both agents on the same `episodes` episodes, each episode's outcome
+    kept (`successes`) so the two pair episode by episode; progress in [0, 1]."""
     if a.env != b.env:
         raise ValueError(f"agents of different envs ({a.env}, {b.env}) cannot share episodes")
-    ra = evaluate_policy(a, episodes, seed, progress=lambda done: progress(0.5 * done / episodes))
-    rb = evaluate_policy(b, episodes, seed, progress=lambda done: progress(0.5 + 0.5 * done / episodes))
+    ra = evaluate_policy(
+        a, episodes, seed, progress=lambda done: progress(0.5 * done / episodes), per_episode=True
+    )
+    rb = evaluate_policy(
+        b, episodes, seed, progress=lambda done: progress(0.5 + 0.5 * done / episodes), per_episode=True
+    )
     return ra, rb
+
+
+def paired_counts(ra: dict, rb: dict) -> tuple[int, int]:
+    """(episodes only A solved, episodes only B solved): the ones that tell them apart."""
+    sa, sb = np.array(ra["successes"], dtype=bool), np.array(rb["successes"], dtype=bool)
+    return int(np.sum(sa & ~sb)), int(np.sum(sb & ~sa))
 
 
 class _TabClosed(Exception):
@@ -125,10 +137,25 @@ class PairEvaluation:
 
 
 def evaluation_table(name_a: str, name_b: str, ra: dict, rb: dict, seed: int) -> str:
+    """Both scores with their 95 % intervals, then the paired reading: on the same episodes
+    only those one agent solved and the other did not weigh (McNemar's exact test)."""
     n = ra["episodes"]
+    a_only, b_only = paired_counts(ra, rb)
+    p = mcnemar_p(a_only, b_only, two_sided=True)
+    verdict = (
+        f"they differ on these episodes ({'A' if a_only > b_only else 'B'} better)"
+        if p < 0.05
+        else "these episodes do not tell them apart"
+    )
+
+    def row(label: str, name: str, r: dict) -> str:
+        lo, hi = r["success_ci95"]
+        score = f"{r['success_rate']:.2f} | {lo:.2f}-{hi:.2f}"
+        return f"| {label}: {escape(name)} | {score} | {r['final_distance']:.3f} |\n"
+
     return (
-        f"| agent | coarse success | final distance |\n|---|---|---|\n"
-        f"| A: {escape(name_a)} | {ra['success_rate']:.2f} | {ra['final_distance']:.3f} |\n"
-        f"| B: {escape(name_b)} | {rb['success_rate']:.2f} | {rb['final_distance']:.3f} |\n\n"
-        f"{n} episodes, start seeds {seed}..{seed + n - 1}, the same for both."
+        "| agent | coarse success | 95 % interval | final distance |\n|---|---|---|---|\n"
+        f"{row('A', name_a, ra)}{row('B', name_b, rb)}\n"
+        f"{n} episodes, start seeds {seed}..{seed + n - 1}, the same for both. Only A succeeded on "
+        f"{a_only}, only B on {b_only}: McNemar's exact test, two-sided p = {p:.2g}, {verdict}."
     )

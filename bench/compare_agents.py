@@ -4,7 +4,8 @@
         checkpoints/push-objgrip-futureactual --episodes 100 --seed 123
 
 Episode k starts from `reset(seed=seed + k)` for both agents, so they face the same
-start states and goals; prints one JSON object with each agent's coarse success.
+start states and goals; prints one JSON object with each agent's coarse success and
+interval, and the paired counts with McNemar's two-sided exact p, as the lab's table says them.
 """
 
 from __future__ import annotations
@@ -14,7 +15,8 @@ import json
 from pathlib import Path
 
 from agent.policy import load_policy
-from app.compare import evaluate_pair
+from agent.stats import mcnemar_p
+from app.compare import evaluate_pair, paired_counts
 
 
 def main() -> None:
@@ -25,7 +27,10 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=123)
     args = p.parse_args()
     ra, rb = evaluate_pair(load_policy(args.a), load_policy(args.b), args.episodes, args.seed, lambda f: None)
-    out = {str(args.a): ra, str(args.b): rb}
+    a_only, b_only = paired_counts(ra, rb)
+    out = {str(d): {k: v for k, v in r.items() if k != "successes"} for d, r in ((args.a, ra), (args.b, rb))}
+    p_value = mcnemar_p(a_only, b_only, two_sided=True)
+    out["paired"] = {"a_only": a_only, "b_only": b_only, "mcnemar_p": p_value}
     print(json.dumps(out))
 
 

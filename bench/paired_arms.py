@@ -25,8 +25,6 @@ each run's last 1,000 training episodes: other episodes than the fresh ones.
 from __future__ import annotations
 
 import argparse
-import itertools
-import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -40,6 +38,7 @@ from agent import rundir  # noqa: E402
 from agent.config import EXECUTION_FIELDS  # noqa: E402
 from agent.evaluate import evaluate_policy  # noqa: E402
 from agent.policy import load_policy  # noqa: E402
+from agent.stats import mcnemar_p, sign_flip_p  # noqa: E402
 from app.plot import run_label  # noqa: E402
 from bench.results import publish  # noqa: E402
 
@@ -48,22 +47,6 @@ SEPARATES_AT = 0.05
 #: What may differ between the runs of one arm: the seed is the pairing, the rest is how
 #: fast a run computed, or notes.
 PER_RUN = ("seed", "extra", *EXECUTION_FIELDS)
-
-
-def sign_flip_p(diffs: list[float]) -> float:
-    """One-sided exact p of mean(diffs) under "A and B are exchangeable within a seed"."""
-    d = np.asarray(diffs, dtype=np.float64)
-    if d.size > 20:
-        raise ValueError("exact enumeration of sign flips is for at most 20 pairs")
-    observed = d.mean()
-    flips = np.array(list(itertools.product((1.0, -1.0), repeat=d.size)))
-    return float(np.mean((flips * d).mean(axis=1) >= observed - 1e-12))
-
-
-def mcnemar_p(a_only: int, b_only: int) -> float:
-    """One-sided exact p of `a_only` or more wins for A among the discordant episode pairs."""
-    n = a_only + b_only
-    return sum(math.comb(n, k) for k in range(a_only, n + 1)) / 2**n if n else 1.0
 
 
 def late_mean(run: Path, window: int = LATE) -> float:

@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from bench.paired_arms import by_seed, mcnemar_p, pair, sign_flip_p  # noqa: E402
+from agent.stats import mcnemar_p, sign_flip_p  # noqa: E402
+from bench.paired_arms import by_seed, pair  # noqa: E402
 
 
 def test_five_seeds_separate_only_when_a_leads_on_every_one():

@@ -618,6 +618,11 @@ def test_compare_two_agents_side_by_side_and_evaluate_both(lab):
         ra, rb = s.last_evaluation
         assert ra == rb and ra["episodes"] == 4
         assert s.ui_b.eval_bar.value == 100.0 and f"{ra['success_rate']:.2f}" in s.ui_b.eval_md.content
+        lo, hi = ra["success_ci95"]
+        assert f"| {lo:.2f}-{hi:.2f} |" in s.ui_b.eval_md.content
+        # One agent twice: no episode tells them apart, and the table says so.
+        assert "Only A succeeded on 0, only B on 0" in s.ui_b.eval_md.content
+        assert "do not tell them apart" in s.ui_b.eval_md.content
         s.enqueue(cmd.SetAgentB("(none)"))
         s.wait_idle()
         assert s.compare is None and s.rollout_b is None
@@ -856,6 +861,7 @@ def test_a_transfer_agents_card_says_what_it_started_from():
     assert f"continued from an earlier version of this agent ({escape(own)})" in card
     assert "started from" not in card
     assert "coarse success **0.945** on 200 episodes" in card  # the eval.json's 3 digits, not 0.94
+    assert "(95 % interval 0.90-0.97)" in card  # 189 of 200, Wilson, worked out from the file
     # What the trainer loaded, recorded since session 13, says which agent that path held.
     loaded = {"env": "push", "goal_space": "objgrip", "episodes": 5000, "sha256": "f9bf8351" + "0" * 56}
     meta["config"]["extra"] = {"init": "checkpoints/push-objgrip-futureactual", "init_source": loaded}
@@ -864,6 +870,23 @@ def test_a_transfer_agents_card_says_what_it_started_from():
         f"started from {escape('checkpoints/push-objgrip-futureactual')} (weights and normalizers), which "
         "then held push/objgrip at 5000 episodes (weights sha256 f9bf83510000), so the episodes"
     ) in card
+
+
+def test_the_cards_interval_comes_only_from_numbers_that_make_one(tmp_path):
+    d = Path(__file__).resolve().parents[1] / "checkpoints" / "push-objgrip-futureactual"
+    meta = json.loads((d / "meta.json").read_text())
+    for ev, shown in [
+        ({"success_rate": 0.995, "episodes": 200, "seed": 1}, "(95 % interval 0.97-1.00)"),
+        ({"success_rate": 1.0, "episodes": 24, "seed": 1}, "(95 % interval 0.86-1.00)"),
+        ({"success_rate": 0.5, "episodes": 3, "seed": 1}, None),  # 1.5 successes: no such score
+        ({"success_rate": 1.5, "episodes": 2, "seed": 1}, None),
+        ({"success_rate": 0.5, "episodes": True, "seed": 1}, None),
+        ({"success_rate": 0.5, "episodes": 0, "seed": 1}, None),
+    ]:
+        (tmp_path / "eval.json").write_text(json.dumps(ev))
+        card = agent_card("x", tmp_path, meta).markdown
+        assert f"coarse success **{ev['success_rate']:.3g}**" in card
+        assert (shown in card) if shown else ("interval" not in card), card
 
 
 def test_text_from_an_agents_files_reaches_the_page_inert(lab, tiny_checkpoints):
