@@ -84,6 +84,16 @@ def test_click_a_goal_and_play_in_chromium(tmp_path):
             assert f"A {word[a_final]} · B {word[b_final]}" in text
             page.wait_for_timeout(500)
             page.screenshot(path=str(shots / "lab-compare.png"))
+
+            # Evaluate: both scores with their intervals, and the paired reading, as rendered.
+            page.get_by_role("tab", name="Compare").click()
+            session.enqueue(cmd.Evaluate(10))
+            page.get_by_text("McNemar").first.wait_for(timeout=120_000)
+            ra, rb = session.last_evaluation
+            lo, hi = ra["success_ci95"]
+            assert page.get_by_text(f"{lo:.2f}-{hi:.2f}").count() >= 1
+            assert page.get_by_role("cell", name=f"A: {session.agent_name}").count() == 1
+            page.screenshot(path=str(tmp_path / "lab-evaluate.png"))
     finally:
         lab.stop()
 
