@@ -25,18 +25,38 @@ class AgentCard:
     markdown: str
     episodes: np.ndarray  # (K,) curve x: training episodes at each evaluation
     success: np.ndarray  # (K,) coarse test success there
+    # (K,) its 95 % interval: 95 % of the 24-episode tests of a 0.8 agent read 0.62 to 0.96,
+    # and the band shows that a dip of that size is the test, not the agent. NaN where the
+    # run's files make no count of successes.
+    low: np.ndarray
+    high: np.ndarray
+
+
+def _successes(rate: Any, episodes: Any) -> int | None:
+    """How many of `episodes` episodes the rate counts, or None where the numbers (from a file
+    anyone may have written) make no such count."""
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        return None
+    if isinstance(rate, bool) or not isinstance(rate, int | float):
+        return None
+    k = rate * episodes
+    return round(k) if 0 <= k <= episodes and abs(k - round(k)) < 1e-6 else None
 
 
 def _interval(rate: float, episodes: Any) -> str:
     """The score's 95 % interval, worked out from the rate and the episodes (eval.json files
     older than `success_ci95` have both), or nothing where the file's numbers make none."""
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+    k = _successes(rate, episodes)
+    if k is None:
         return ""
-    successes = rate * episodes
-    if not 0 <= successes <= episodes or abs(successes - round(successes)) > 1e-6:
-        return ""
-    lo, hi = wilson_interval(round(successes), episodes)
+    lo, hi = wilson_interval(k, episodes)
     return f" (95 % interval {lo:.2f}-{hi:.2f})"
+
+
+def _band(success: np.ndarray, tests: Any) -> tuple[np.ndarray, np.ndarray]:
+    counts = [_successes(float(v), tests) for v in success]
+    ends = [wilson_interval(k, tests) if k is not None else (np.nan, np.nan) for k in counts]
+    return np.array([e[0] for e in ends], dtype=np.float64), np.array([e[1] for e in ends], dtype=np.float64)
 
 
 def _text(d: dict[str, Any], key: str, missing: str = "?") -> str:
@@ -103,4 +123,4 @@ def agent_card(name: str, directory: Path, meta: dict[str, Any]) -> AgentCard:
         )
     episodes = np.array([m["episodes"] for m in metrics], dtype=np.float64)
     success = np.array([m["test_success"] for m in metrics], dtype=np.float64)
-    return AgentCard("  \n".join(rows), episodes, success)
+    return AgentCard("  \n".join(rows), episodes, success, *_band(success, config.get("eval_episodes")))

@@ -274,7 +274,7 @@ class Session:
         self.ui.card_md.content = card.markdown
         self.ui.card_curve.visible = len(card.episodes) > 0
         if len(card.episodes):
-            self.ui.card_curve.data = (card.episodes, card.success)
+            self.ui.card_curve.data = (card.episodes, card.success, card.low, card.high)
 
     def _refresh_agents(self) -> None:
         if self.sim is not None:

@@ -39,6 +39,10 @@ User = Callable[[Callable[[], cmd.Command]], None]
 Enqueue = Callable[[cmd.Command], None]
 
 
+# The band's edges: a faint line, no dots.
+EDGE = {"stroke": "rgba(31,119,180,0.35)", "width": 1, "points": uplot.Series_Points(show=False)}
+
+
 @dataclass(frozen=True)
 class InspectWidgets:
     """The Inspect tab: agent, goal, rollout playback and the value maps."""
@@ -79,13 +83,16 @@ class InspectWidgets:
             w["space_md"] = gui.add_markdown("Goal space: -")
             w["card_md"] = gui.add_markdown("")
             w["card_curve"] = gui.add_uplot(
-                data=(np.zeros(1), np.zeros(1)),
+                data=(np.zeros(1),) * 4,
                 series=(
                     uplot.Series(label="episodes"),
                     uplot.Series(label="test success", stroke="#1f77b4", width=2),
+                    uplot.Series(label="95 % low", **EDGE),
+                    uplot.Series(label="95 % high", **EDGE),
                 ),
+                bands=(uplot.Band(series=(3, 2), fill="rgba(31,119,180,0.15)"),),
                 scales=CURVE_SCALES,
-                title="This agent's training curve (coarse test success)",
+                title="This agent's training curve (coarse test success, 95 % band)",
                 aspect=2.0,
                 visible=False,
             )

@@ -12,6 +12,7 @@ import pytest
 
 from agent.checkpoint import CheckpointError
 from agent.goals import ENVS
+from agent.stats import wilson_interval
 from app import commands as cmd
 from app.agent_card import agent_card
 from app.agents import Agents, safe_child
@@ -739,6 +740,9 @@ def test_the_agent_card_shows_what_the_agent_is(lab):
         assert "push-objgrip-futureactual" in card and "OBJGRIP-fa" in card
         assert "relabel futureactual" in card and "preset cpu" in card and "trained 2 episodes" in card
         assert s.ui.card_curve.visible  # the tiny agent's metrics.jsonl holds its evaluations
+        episodes, success, low, high = s.ui.card_curve.data  # the curve and its 95 % band
+        assert len(episodes) == len(success) == len(low) == len(high) > 0
+        assert np.all((low <= success) & (success <= high))
     finally:
         s.close()
 
@@ -887,6 +891,16 @@ def test_the_cards_interval_comes_only_from_numbers_that_make_one(tmp_path):
         card = agent_card("x", tmp_path, meta).markdown
         assert f"coarse success **{ev['success_rate']:.3g}**" in card
         assert (shown in card) if shown else ("interval" not in card), card
+    # The curve's band: each point's interval over the run's test episodes (24 here); a point
+    # no count of 24 makes (a hand-edited file) gets none rather than a made-up one.
+    assert meta["config"]["eval_episodes"] == 24
+    lines = [{"episodes": 100, "test_success": 0.5}, {"episodes": 200, "test_success": 0.51}]
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(m) + "\n" for m in lines))
+    card = agent_card("x", tmp_path, meta)
+    np.testing.assert_allclose([card.low[0], card.high[0]], wilson_interval(12, 24))
+    assert np.isnan(card.low[1]) and np.isnan(card.high[1])
+    meta["config"]["eval_episodes"] = "24"
+    assert np.isnan(agent_card("x", tmp_path, meta).low).all()
 
 
 def test_text_from_an_agents_files_reaches_the_page_inert(lab, tiny_checkpoints):
