@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -31,6 +32,15 @@ def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, floa
     lo = 0.0 if successes == 0 else max(0.0, centre - half)
     hi = 1.0 if successes == n else min(1.0, centre + half)
     return lo, hi
+
+
+def paired_counts(a: Sequence[bool], b: Sequence[bool]) -> tuple[int, int]:
+    """(episodes only A solved, episodes only B solved) of two agents' outcomes on the same
+    episodes: the discordant pairs, the only ones McNemar's test weighs."""
+    sa, sb = np.asarray(a, dtype=bool), np.asarray(b, dtype=bool)
+    if sa.shape != sb.shape:
+        raise ValueError(f"paired outcomes need the same episodes, got {sa.size} and {sb.size}")
+    return int(np.sum(sa & ~sb)), int(np.sum(sb & ~sa))
 
 
 def mcnemar_p(a_only: int, b_only: int, two_sided: bool = False) -> float:

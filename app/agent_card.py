@@ -25,7 +25,7 @@ class AgentCard:
     markdown: str
     episodes: np.ndarray  # (K,) curve x: training episodes at each evaluation
     success: np.ndarray  # (K,) coarse test success there
-    # (K,) its 95 % interval: 95 % of the 24-episode tests of a 0.8 agent read 0.62 to 0.96,
+    # (K,) its 95 % interval: a 24-episode test that reads 19 of 24 (0.79) spans 0.60-0.91,
     # and the band shows that a dip of that size is the test, not the agent. NaN where the
     # run's files make no count of successes.
     low: np.ndarray
@@ -35,15 +35,15 @@ class AgentCard:
 def _successes(rate: Any, episodes: Any) -> int | None:
     """How many of `episodes` episodes the rate counts, or None where the numbers (from a file
     anyone may have written) make no such count."""
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        return None
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or not 1 <= episodes <= 10**9:
+        return None  # (a count of 10**400 episodes would overflow the float arithmetic)
     if isinstance(rate, bool) or not isinstance(rate, int | float):
         return None
     k = rate * episodes
     return round(k) if 0 <= k <= episodes and abs(k - round(k)) < 1e-6 else None
 
 
-def _interval(rate: float, episodes: Any) -> str:
+def _interval(rate: Any, episodes: Any) -> str:
     """The score's 95 % interval, worked out from the rate and the episodes (eval.json files
     older than `success_ci95` have both), or nothing where the file's numbers make none."""
     k = _successes(rate, episodes)
@@ -54,6 +54,7 @@ def _interval(rate: float, episodes: Any) -> str:
 
 
 def _band(success: np.ndarray, tests: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Each test's interval over the run's `tests` test episodes (the config's `eval_episodes`)."""
     counts = [_successes(float(v), tests) for v in success]
     ends = [wilson_interval(k, tests) if k is not None else (np.nan, np.nan) for k in counts]
     return np.array([e[0] for e in ends], dtype=np.float64), np.array([e[1] for e in ends], dtype=np.float64)
@@ -111,9 +112,9 @@ def agent_card(name: str, directory: Path, meta: dict[str, Any]) -> AgentCard:
         ev, rows = {}, [*rows, f"eval.json unreadable ({escape(str(e))})"]
     if isinstance(ev.get("success_rate"), int | float):
         rows.append(
-            f"coarse success **{ev['success_rate']:.3g}** on {_text(ev, 'episodes')} episodes"
-            f"{_interval(ev['success_rate'], ev.get('episodes'))} "
-            f"of the unmodified env (seed {_text(ev, 'seed')}; `protoge eval`)"
+            f"coarse success **{ev['success_rate']:.3g}**{_interval(ev['success_rate'], ev.get('episodes'))}"
+            f" on {_text(ev, 'episodes')} episodes of the unmodified env"
+            f" (seed {_text(ev, 'seed')}; `protoge eval`)"
         )
     metrics = rundir.read_metrics(directory / rundir.METRICS)
     if metrics:

@@ -15,7 +15,7 @@ import numpy as np
 
 from agent.evaluate import evaluate_policy
 from agent.policy import Policy
-from agent.stats import mcnemar_p
+from agent.stats import mcnemar_p, paired_counts
 from app.markdown import escape
 from app.scene_cache import EnvScene
 from app.simulator import Rollout
@@ -81,12 +81,6 @@ def evaluate_pair(
     return ra, rb
 
 
-def paired_counts(ra: dict, rb: dict) -> tuple[int, int]:
-    """(episodes only A solved, episodes only B solved): the ones that tell them apart."""
-    sa, sb = np.array(ra["successes"], dtype=bool), np.array(rb["successes"], dtype=bool)
-    return int(np.sum(sa & ~sb)), int(np.sum(sb & ~sa))
-
-
 class _TabClosed(Exception):
     """Stops an evaluation thread when its tab goes away."""
 
@@ -140,7 +134,7 @@ def evaluation_table(name_a: str, name_b: str, ra: dict, rb: dict, seed: int) ->
     """Both scores with their 95 % intervals, then the paired reading: on the same episodes
     only those one agent solved and the other did not weigh (McNemar's exact test)."""
     n = ra["episodes"]
-    a_only, b_only = paired_counts(ra, rb)
+    a_only, b_only = paired_counts(ra["successes"], rb["successes"])
     p = mcnemar_p(a_only, b_only, two_sided=True)
     verdict = (
         f"they differ on these episodes ({'A' if a_only > b_only else 'B'} better)"

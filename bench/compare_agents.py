@@ -15,8 +15,8 @@ import json
 from pathlib import Path
 
 from agent.policy import load_policy
-from agent.stats import mcnemar_p
-from app.compare import evaluate_pair, paired_counts
+from agent.stats import mcnemar_p, paired_counts
+from app.compare import evaluate_pair
 
 
 def main() -> None:
@@ -27,7 +27,7 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=123)
     args = p.parse_args()
     ra, rb = evaluate_pair(load_policy(args.a), load_policy(args.b), args.episodes, args.seed, lambda f: None)
-    a_only, b_only = paired_counts(ra, rb)
+    a_only, b_only = paired_counts(ra["successes"], rb["successes"])
     out = {str(d): {k: v for k, v in r.items() if k != "successes"} for d, r in ((args.a, ra), (args.b, rb))}
     p_value = mcnemar_p(a_only, b_only, two_sided=True)
     out["paired"] = {"a_only": a_only, "b_only": b_only, "mcnemar_p": p_value}

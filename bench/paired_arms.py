@@ -38,7 +38,7 @@ from agent import rundir  # noqa: E402
 from agent.config import EXECUTION_FIELDS  # noqa: E402
 from agent.evaluate import evaluate_policy  # noqa: E402
 from agent.policy import load_policy  # noqa: E402
-from agent.stats import mcnemar_p, sign_flip_p  # noqa: E402
+from agent.stats import mcnemar_p, paired_counts, sign_flip_p  # noqa: E402
 from app.plot import run_label  # noqa: E402
 from bench.results import publish  # noqa: E402
 
@@ -114,7 +114,8 @@ def main() -> None:
         first = args.seed + i * args.episodes  # this pair's own episodes, the same for A and B
         ra, rb = (evaluate_policy(load_policy(r[s]), args.episodes, first, per_episode=True) for r in (a, b))
         sa, sb = np.array(ra["successes"]), np.array(rb["successes"])
-        a_only, b_only = a_only + int(np.sum(sa & ~sb)), b_only + int(np.sum(sb & ~sa))
+        only = paired_counts(sa, sb)
+        a_only, b_only = a_only + only[0], b_only + only[1]
         la, lb = late_mean(a[s]), late_mean(b[s])
         diffs.append(sa.mean() - sb.mean())
         late_diffs.append(la - lb)

@@ -864,8 +864,8 @@ def test_a_transfer_agents_card_says_what_it_started_from():
     card = agent_card(d.name, d, meta).markdown
     assert f"continued from an earlier version of this agent ({escape(own)})" in card
     assert "started from" not in card
-    assert "coarse success **0.945** on 200 episodes" in card  # the eval.json's 3 digits, not 0.94
-    assert "(95 % interval 0.90-0.97)" in card  # 189 of 200, Wilson, worked out from the file
+    # The eval.json's 3 digits, not 0.94, and the interval of 189 of 200 worked out from the file.
+    assert "coarse success **0.945** (95 % interval 0.90-0.97) on 200 episodes" in card
     # What the trainer loaded, recorded since session 13, says which agent that path held.
     loaded = {"env": "push", "goal_space": "objgrip", "episodes": 5000, "sha256": "f9bf8351" + "0" * 56}
     meta["config"]["extra"] = {"init": "checkpoints/push-objgrip-futureactual", "init_source": loaded}
@@ -886,6 +886,7 @@ def test_the_cards_interval_comes_only_from_numbers_that_make_one(tmp_path):
         ({"success_rate": 1.5, "episodes": 2, "seed": 1}, None),
         ({"success_rate": 0.5, "episodes": True, "seed": 1}, None),
         ({"success_rate": 0.5, "episodes": 0, "seed": 1}, None),
+        ({"success_rate": 0.5, "episodes": 10**400, "seed": 1}, None),  # no overflow either
     ]:
         (tmp_path / "eval.json").write_text(json.dumps(ev))
         card = agent_card("x", tmp_path, meta).markdown
@@ -899,8 +900,9 @@ def test_the_cards_interval_comes_only_from_numbers_that_make_one(tmp_path):
     card = agent_card("x", tmp_path, meta)
     np.testing.assert_allclose([card.low[0], card.high[0]], wilson_interval(12, 24))
     assert np.isnan(card.low[1]) and np.isnan(card.high[1])
-    meta["config"]["eval_episodes"] = "24"
-    assert np.isnan(agent_card("x", tmp_path, meta).low).all()
+    for odd in ("24", 10**160, 10**400):
+        meta["config"]["eval_episodes"] = odd
+        assert np.isnan(agent_card("x", tmp_path, meta).low).all()
 
 
 def test_text_from_an_agents_files_reaches_the_page_inert(lab, tiny_checkpoints):

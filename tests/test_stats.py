@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from agent.stats import mcnemar_p, wilson_interval
+from agent.stats import mcnemar_p, paired_counts, wilson_interval
 
 
 def test_wilson_matches_the_published_values():
@@ -58,3 +58,11 @@ def test_two_sided_mcnemar_doubles_the_smaller_tail():
     assert mcnemar_p(5, 5, two_sided=True) == 1.0
     assert mcnemar_p(0, 0, two_sided=True) == 1.0
     assert mcnemar_p(6, 0, two_sided=True) == pytest.approx(2 / 64)
+
+
+def test_paired_counts_are_the_discordant_episodes():
+    a = [True, True, False, False, True]
+    b = [True, False, True, False, False]
+    assert paired_counts(a, b) == (2, 1) and paired_counts(b, a) == (1, 2)
+    with pytest.raises(ValueError, match="same episodes"):
+        paired_counts(a, b[:4])
