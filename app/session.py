@@ -24,7 +24,7 @@ from agent.policy import Policy, load_policy
 from agent.runstate import policy_stamp
 from app import commands as cmd
 from app import views
-from app.agent_card import agent_card
+from app.agent_card import AgentCard, agent_card
 from app.agents import Agents
 from app.belief_layers import BeliefLayers
 from app.compare import CompareView, PairEvaluation, evaluation_table, verdicts
@@ -269,11 +269,10 @@ class Session:
         self._reset(self.start_seed, force=True)
         self._load_agent(chosen)
 
-    def _show_card(self, name: str, policy: Policy) -> None:
-        card = agent_card(name, self.agents.path(name), policy.meta)
-        self.ui.card_md.content = card.markdown
-        self.ui.card_curve.visible = len(card.episodes) > 0
-        if len(card.episodes):
+    def _show_card(self, card: AgentCard | None) -> None:
+        self.ui.card_md.content = "" if card is None else card.markdown
+        self.ui.card_curve.visible = card is not None and len(card.episodes) > 0
+        if card is not None and len(card.episodes):
             self.ui.card_curve.data = (card.episodes, card.success, card.low, card.high)
 
     def _refresh_agents(self) -> None:
@@ -290,24 +289,40 @@ class Session:
     def _load_agent(self, name: str) -> None:
         if name == self.agent_name and self.policy is not None:
             return
-        self.policy, self.agent_name = None, None
         if name == "(none)":
-            self.ui.space_md.content = "Goal space: no trained agent for this env; train one in Jobs."
+            self._show_no_agent("no trained agent for this env; train one in Jobs.")
             return
-        policy = load_policy(self.agents.path(name))
-        if self.sim is not None and policy.env != self.sim.env_name:
-            raise ValueError(f"agent {name} was trained on {policy.env}")
+        # Everything the new agent needs is read before anything changes; a refusal leaves
+        # no agent shown, never the old agent's card, Protoge or rollout under the new name.
+        try:
+            policy = load_policy(self.agents.path(name))
+            if self.sim is not None and policy.env != self.sim.env_name:
+                raise ValueError(f"agent {name} was trained on {policy.env}")
+            card = agent_card(name, self.agents.path(name), policy.meta)
+        except Exception:
+            self._show_no_agent(f"none loaded ({escape(name)} was refused: see the message line).")
+            raise
         self.policy, self.agent_name = policy, name
         self.ui.agent_dd.value = name
         if self.compare is not None:
             self.compare.rename_a(name)
-        self._forget_rollout()
         space = policy.space
         label = space.label() + ("" if space.name != coarse_space_name(space.env) else " (native)")
         self.ui.space_md.content = (
             f"Goal space: **{escape(label)}**, relabel {escape(str(policy.meta.get('relabel', '?')))}"
         )
-        self._show_card(name, policy)
+        self._show_card(card)
+        self._show_agent()
+
+    def _show_no_agent(self, why: str) -> None:
+        self.policy, self.agent_name = None, None
+        self.ui.space_md.content = f"Goal space: {why}"
+        self._show_card(None)
+        self._show_agent()
+
+    def _show_agent(self) -> None:
+        """The rollout, Protoge and value map shown were the last agent's."""
+        self._forget_rollout()
         if self.sim is not None:
             self._show_goal()
             self._refresh_value_map()

@@ -747,6 +747,35 @@ def test_the_agent_card_shows_what_the_agent_is(lab):
         s.close()
 
 
+def test_an_agent_refused_while_its_card_is_built_leaves_no_agent_shown(lab, monkeypatch):
+    import app.session
+
+    run = lab.runs_dir / "other"
+    shutil.copytree(lab.agents.checkpoints_dir / "push-objgrip-futureactual", run / "checkpoint")
+    s = session(lab)
+    try:
+        s.enqueue(cmd.Play())
+        s.wait_idle()
+        assert s.rollout is not None and "push-objgrip-futureactual" in s.ui.card_md.content
+
+        def broken(*_):
+            raise RuntimeError("card broke")
+
+        monkeypatch.setattr(app.session, "agent_card", broken)
+        s.enqueue(cmd.LoadAgent("runs/other"))
+        s.wait_idle()
+        assert s.ui.message.content.startswith("**Error:** RuntimeError: card broke")
+        assert s.policy is None and s.agent_name is None and s.rollout is None
+        assert s.ui.card_md.content == "" and not s.ui.card_curve.visible, "no card of the last agent"
+        assert "runs/other was refused" in s.ui.space_md.content
+        monkeypatch.undo()
+        s.enqueue(cmd.LoadAgent("push-objgrip-futureactual"))  # the old one loads again, card and all
+        s.wait_idle()
+        assert s.agent_name == "push-objgrip-futureactual" and "OBJGRIP-fa" in s.ui.card_md.content
+    finally:
+        s.close()
+
+
 def test_the_checkpoint_dot_sits_on_the_curve_or_at_its_last_tested_level():
     from app.jobs_panel import mark_dot
 
@@ -930,10 +959,11 @@ def test_text_from_an_agents_files_reaches_the_page_inert(lab, tiny_checkpoints)
         s.enqueue(cmd.LoadAgent("runs/hostile"))
         s.wait_idle()
         assert s.agent_name == "runs/hostile", s.ui.message.content
+        card = s.ui.card_md.content
         s.enqueue(cmd.LoadAgent(f"runs/{markup.replace('/', '')}"))
         s.wait_idle()
         assert s.ui.message.content.startswith("**Refused:**")
-        for md in (s.ui.space_md, s.ui.card_md, s.ui.message):
-            assert "<img" not in md.content and "&lt;img" in md.content, md.content
+        for text in (card, s.ui.space_md.content, s.ui.message.content):
+            assert "<img" not in text and "&lt;img" in text, text
     finally:
         s.close()
