@@ -1,12 +1,13 @@
 """`protoge sweep SPEC`: a grid of independent training runs, locally or on Ray.
 
-The spec's format is `app.sweep_spec`'s. Runs start in the spec's order; a group with an
-`init` (transfer) starts only when every run before it has finished, so it may start from
-a run of an earlier group. Every run is the ordinary `protoge train` in a child process
-with its own run directory; a run that is already done is skipped and a stopped one
-continues with `--resume`, so running a sweep again finishes it; raising a spec's
-`episodes` and running it again grows its finished runs from where they stopped (runs
-that outlast a sitting). Both backends launch the same command: results are the same.
+The spec's format is `app.sweep_spec`'s. Runs start in the spec's order, those a stop cut
+off before fresh ones (locally); a group with an `init` (transfer) starts only when every
+run before it has finished, so it may start from a run of an earlier group. Every run is
+the ordinary `protoge train` in a child process with its own run directory; a run that is
+already done is skipped and a stopped one continues with `--resume`, so running a sweep
+again finishes it; raising a spec's `episodes` and running it again grows its finished
+runs from where they stopped (runs that outlast a sitting). Both backends launch the same
+command: results are the same.
 """
 
 from __future__ import annotations
@@ -168,6 +169,25 @@ def _report(futures: list[Future], bar: SweepBar) -> list[dict[str, Any]]:
     return out
 
 
+def _segments(groups: list[list[RunSpec]]) -> list[list[RunSpec]]:
+    """The runs between transfer barriers: a group with an `init` (perhaps an earlier
+    group's run) begins a new segment, started only when the one before it has finished."""
+    out: list[list[RunSpec]] = [[]]
+    for runs in groups:
+        if any(r.init is not None for r in runs) and out[-1]:
+            out.append([])
+        out[-1] += runs
+    return out
+
+
+def _fresh(run: RunSpec) -> bool:
+    """Sort key: runs with saved state (a sitting's stop cut them off) start before fresh
+    ones, so the hours already in them finish first, before a machine that loses `runs/`
+    can lose them, and reordering a queue's specs never leaves a run half done (stable:
+    otherwise the spec's order)."""
+    return not runstate.has_resume(run.run_dir)
+
+
 def will_train(run: RunSpec, kept: Path | None) -> bool:
     """Whether a sweep trains `run` (not done here, nor by a kept curve): the runs that the
     device check and the bar count."""
@@ -210,13 +230,9 @@ def run_sweep(
         to_train = [r for g in groups for r in g if will_train(r, kept)]
         with ThreadPoolExecutor(workers) as pool, SweepBar(to_train) as bar:
             try:
-                pending: list[Future] = []
-                for runs in groups:
-                    if any(r.init is not None for r in runs):
-                        results += _report(pending, bar)
-                        pending = []
-                    pending += [pool.submit(run, r) for r in runs]
-                results += _report(pending, bar)
+                for segment in _segments(groups):
+                    futures = {id(r): pool.submit(run, r) for r in sorted(segment, key=_fresh)}
+                    results += _report([futures[id(r)] for r in segment], bar)
             except BaseException:  # Ctrl-C or a failed launch: start nothing more
                 pool.shutdown(wait=False, cancel_futures=True)
                 raise

@@ -284,6 +284,23 @@ def test_a_free_worker_takes_the_next_groups_run_but_a_transfer_waits(monkeypatc
     assert events.index(("start", "t")) > max(events.index(("end", n)) for n in "abc")
 
 
+def test_runs_a_stop_cut_off_go_on_before_fresh_ones_but_never_past_a_transfer(monkeypatch, tmp_path):
+    started = []
+
+    def fake(run, shared=False, kept=None):
+        started.append(run.name)
+        return {"run": run.name, "status": "done"}
+
+    monkeypatch.setattr(app.sweep, "_run_local", fake)
+    a, b, c, d = (_fake_run(tmp_path, n) for n in "abcd")
+    t, u = _fake_run(tmp_path, "t", init="runs/x/a"), _fake_run(tmp_path, "u")
+    for cut_off in (c, u):  # saved state, as a sitting's stop leaves it
+        (cut_off.run_dir / rundir.RESUME).mkdir(parents=True)
+    results = run_sweep([[a, b], [c, d], [t], [u]], "local", workers=1)
+    assert started == ["c", "a", "b", "d", "u", "t"]  # u waits for the transfer's barrier
+    assert [r["run"] for r in results] == ["a", "b", "c", "d", "t", "u"]  # reported in the spec's order
+
+
 def test_a_failed_launch_starts_no_further_runs(monkeypatch, tmp_path):
     import time
 
