@@ -304,8 +304,6 @@ class Session:
             raise
         self.policy, self.agent_name = policy, name
         self.ui.agent_dd.value = name
-        if self.compare is not None:
-            self.compare.rename_a(name)
         space = policy.space
         label = space.label() + ("" if space.name != coarse_space_name(space.env) else " (native)")
         self.ui.space_md.content = (
@@ -321,9 +319,12 @@ class Session:
         self._show_agent()
 
     def _show_agent(self) -> None:
-        """The rollout, Protoge and value map shown were the last agent's."""
+        """The rollout, its verdict, the Protoge and the value map shown were the last agent's."""
+        if self.compare is not None:
+            self.compare.rename_a(self.agent_name or "(none)")
         self._forget_rollout()
         if self.sim is not None:
+            self.ui.result.content = f"Result: no rollout yet (start seed {self.start_seed})"
             self._show_goal()
             self._refresh_value_map()
 

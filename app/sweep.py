@@ -1,7 +1,7 @@
 """`protoge sweep SPEC`: a grid of independent training runs, locally or on Ray.
 
-The spec's format is `app.sweep_spec`'s. Runs start in the spec's order, those a stop cut
-off before fresh ones (locally); a group with an `init` (transfer) starts only when every
+The spec's format is `app.sweep_spec`'s. Runs start in the spec's order, those with saved
+state before fresh ones (locally); a group with an `init` (transfer) starts only when every
 run before it has finished, so it may start from a run of an earlier group. Every run is
 the ordinary `protoge train` in a child process with its own run directory; a run that is
 already done is skipped and a stopped one continues with `--resume`, so running a sweep
@@ -18,7 +18,7 @@ import json
 import os
 import subprocess
 import sys
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -161,12 +161,13 @@ def _record_early_failure(run: RunSpec, pid: int, code: int, log_path: Path) -> 
 
 
 def _report(futures: list[Future], bar: SweepBar) -> list[dict[str, Any]]:
-    """Each run's result, printed in the spec's order as they finish."""
-    out = []
-    for f in futures:
-        out.append(f.result())
-        bar.write(json.dumps(out[-1]))
-    return out
+    """Each run's result, a line as each finishes, returned in the spec's order. A launch
+    that raises is raised as soon as it does, whatever its place in the spec, so the
+    caller starts nothing more; waiting in the spec's order would let the free workers
+    start the runs before it first."""
+    for f in as_completed(futures):
+        bar.write(json.dumps(f.result()))
+    return [f.result() for f in futures]
 
 
 def _segments(groups: list[list[RunSpec]]) -> list[list[RunSpec]]:
@@ -181,10 +182,10 @@ def _segments(groups: list[list[RunSpec]]) -> list[list[RunSpec]]:
 
 
 def _fresh(run: RunSpec) -> bool:
-    """Sort key: runs with saved state (a sitting's stop cut them off) start before fresh
-    ones, so the hours already in them finish first, before a machine that loses `runs/`
-    can lose them, and reordering a queue's specs never leaves a run half done (stable:
-    otherwise the spec's order)."""
+    """Sort key: runs with saved state (cut off by a stop or a crash, or grown by a larger
+    budget) start before fresh ones, so the hours already in them finish first, before a
+    machine that loses `runs/` can lose them, and reordering a queue's specs never leaves
+    a run half done (stable: otherwise the spec's order)."""
     return not runstate.has_resume(run.run_dir)
 
 

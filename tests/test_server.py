@@ -757,6 +757,7 @@ def test_an_agent_refused_while_its_card_is_built_leaves_no_agent_shown(lab, mon
         s.enqueue(cmd.Play())
         s.wait_idle()
         assert s.rollout is not None and "push-objgrip-futureactual" in s.ui.card_md.content
+        assert s.markers.ghost.visible  # OBJGRIP's Protoge: the gripper target above the object's
 
         def broken(*_):
             raise RuntimeError("card broke")
@@ -768,6 +769,8 @@ def test_an_agent_refused_while_its_card_is_built_leaves_no_agent_shown(lab, mon
         assert s.policy is None and s.agent_name is None and s.rollout is None
         assert s.ui.card_md.content == "" and not s.ui.card_curve.visible, "no card of the last agent"
         assert "runs/other was refused" in s.ui.space_md.content
+        assert not s.markers.ghost.visible, "no Protoge without an agent: the coarse goal only"
+        assert s.ui.result.content.startswith("Result: no rollout yet"), s.ui.result.content
         monkeypatch.undo()
         s.enqueue(cmd.LoadAgent("push-objgrip-futureactual"))  # the old one loads again, card and all
         s.wait_idle()
@@ -959,11 +962,11 @@ def test_text_from_an_agents_files_reaches_the_page_inert(lab, tiny_checkpoints)
         s.enqueue(cmd.LoadAgent("runs/hostile"))
         s.wait_idle()
         assert s.agent_name == "runs/hostile", s.ui.message.content
-        card = s.ui.card_md.content
+        shown = [s.ui.card_md.content, s.ui.space_md.content]
         s.enqueue(cmd.LoadAgent(f"runs/{markup.replace('/', '')}"))
         s.wait_idle()
         assert s.ui.message.content.startswith("**Refused:**")
-        for text in (card, s.ui.space_md.content, s.ui.message.content):
+        for text in (*shown, s.ui.space_md.content, s.ui.message.content):
             assert "<img" not in text and "&lt;img" in text, text
     finally:
         s.close()

@@ -320,6 +320,23 @@ def test_a_failed_launch_starts_no_further_runs(monkeypatch, tmp_path):
     assert len(started) <= 3, started  # a, and what the two workers had already begun
 
 
+def test_a_resumed_run_whose_launch_fails_stops_the_sweep_before_the_runs_ahead_of_it(monkeypatch, tmp_path):
+    started = []
+
+    def fake(run, shared=False, kept=None):
+        started.append(run.name)
+        if run.name == "c":
+            raise OSError("cannot start a trainer")
+        return {"run": run.name, "status": "done"}
+
+    monkeypatch.setattr(app.sweep, "_run_local", fake)
+    groups = [[_fake_run(tmp_path, n) for n in "ab"], [_fake_run(tmp_path, n) for n in "cd"]]
+    (groups[1][0].run_dir / rundir.RESUME).mkdir(parents=True)  # c goes first; its launch fails
+    with pytest.raises(OSError, match="cannot start"):
+        run_sweep(groups, "local", workers=1)
+    assert started == ["c"], "the runs ahead of c in the spec were started after its failure"
+
+
 def test_the_shared_flag_wins_over_a_specs_own_override(tmp_path):
     spec = json.loads(write_spec(tmp_path, tmp_path / "o", seeds=(0,), episodes=2).read_text())
     spec["groups"][0]["overrides"]["actor_thread"] = True
