@@ -295,10 +295,11 @@ class Session:
         # Everything the new agent needs is read before anything changes; a refusal leaves
         # no agent shown, never the old agent's card, Protoge or rollout under the new name.
         try:
-            policy = load_policy(self.agents.path(name))
+            path = self.agents.path(name)
+            policy = load_policy(path)
             if self.sim is not None and policy.env != self.sim.env_name:
                 raise ValueError(f"agent {name} was trained on {policy.env}")
-            card = agent_card(name, self.agents.path(name), policy.meta)
+            card = agent_card(name, path, policy.meta)
         except Exception:
             self._show_no_agent(f"none loaded ({escape(name)} was refused: see the message line).")
             raise
