@@ -45,6 +45,21 @@ log = logging.getLogger("protoge.lab")
 WATCH_EVERY_S = 2.0  # how often a watching tab looks for its job's next checkpoint
 #: What the Compare tab's widgets ask for: their failures are said in that tab as well.
 COMPARE_COMMANDS = (cmd.SetAgentB, cmd.Evaluate)
+#: What acts on the loaded env. After a switch that failed there is none, and these are
+#: refused by that reason rather than failing on whatever half of two envs was left.
+NEEDS_ENV = (
+    cmd.SetGoal,
+    cmd.ClickGoal,
+    cmd.SetHeight,
+    cmd.SetGoalPart,
+    cmd.RandomGoal,
+    cmd.Reset,
+    cmd.Play,
+    cmd.Step,
+    cmd.SuccessMap,
+    cmd.Export,
+)
+NO_ENV = "no env is loaded (a failed switch leaves none): choose one in the Env menu"
 #: The Protoge dims the goal line prints (OBJGRIP's 6 whole; ALL's first 6, then a note).
 GOAL_DIMS_SHOWN = 6
 
@@ -190,8 +205,11 @@ class Session:
         drains).
         """
         try:
-            if not self.closed.is_set():
-                self._handler_table[type(command)](command)
+            if self.closed.is_set():
+                return
+            if self.sim is None and isinstance(command, NEEDS_ENV):
+                raise ValueError(NO_ENV)
+            self._handler_table[type(command)](command)
         except (GoalError, CheckpointError, ValueError) as e:
             self._refuse(f"**Refused:** {escape(str(e))}", isinstance(command, COMPARE_COMMANDS))
         except Exception as e:  # keep the tab alive whatever one command does
@@ -241,10 +259,20 @@ class Session:
         if self.sim is not None:
             self.sim.close()
             self.sim = None  # nothing below may step the closed env
+        try:
+            self._switch_env(c)
+        except Exception:
+            # Half of two envs (the new simulator with the old placement, say) is no state to
+            # act on: none is left, and the message line keeps this failure's own reason.
+            self._quietly(lambda: self._drop_env(c.env))
+            raise
+
+    def _switch_env(self, c: cmd.LoadEnv) -> None:
         scene = self.scenes.get(c.env)
         self._set_agent_b("(none)")  # B was of the old env; the rollout goes with the reset below
         if self.mj_scene is not None:
             self.mj_scene.remove()
+            self.mj_scene = None
         self.mj_scene = MujocoScene(self.client.scene, scene.bodies, scene.look, stop=self.closed)
         if self.closed.is_set():  # the tab closed mid-build: the rest would go nowhere
             return
@@ -268,6 +296,22 @@ class Session:
         self.ui.agent_dd.value = chosen
         self._reset(self.start_seed, force=True)
         self._load_agent(chosen)
+
+    def _drop_env(self, env: str) -> None:
+        if self.sim is not None:
+            self.sim.close()
+            self.sim = None
+        self.placement = None
+        self.ui.agent_dd.options = ["(none)"]  # the old env's agents cannot act here either
+        self._show_no_agent(f"none loaded (the env {escape(env)} did not load: see the message line).")
+
+    @staticmethod
+    def _quietly(clear: Any) -> None:
+        """Clear the view after a failure without masking it: the first error says what went wrong."""
+        try:
+            clear()
+        except Exception:
+            log.exception("clearing the view after a failure failed too")
 
     def _show_card(self, card: AgentCard | None) -> None:
         self.ui.card_md.content = "" if card is None else card.markdown
@@ -301,7 +345,11 @@ class Session:
                 raise ValueError(f"agent {name} was trained on {policy.env}")
             card = agent_card(name, path, policy.meta)
         except Exception:
-            self._show_no_agent(f"none loaded ({escape(name)} was refused: see the message line).")
+            self._quietly(
+                lambda: self._show_no_agent(
+                    f"none loaded ({escape(name)} was refused: see the message line)."
+                )
+            )
             raise
         self.policy, self.agent_name = policy, name
         self.ui.agent_dd.value = name

@@ -779,6 +779,53 @@ def test_an_agent_refused_while_its_card_is_built_leaves_no_agent_shown(lab, mon
         s.close()
 
 
+def test_an_env_switch_that_fails_partway_leaves_no_env_and_later_refusals_keep_their_reason(
+    lab, monkeypatch
+):
+    import app.session
+
+    s = session(lab)
+    try:
+        real = app.session.Placement.of
+
+        def broken(*_):
+            raise RuntimeError("placement broke")
+
+        # After the new simulator is built, before anything is placed on it: half of two envs.
+        monkeypatch.setattr(app.session.Placement, "of", broken)
+        s.enqueue(cmd.LoadEnv("pickandplace"))
+        s.wait_idle()
+        assert s.ui.message.content.startswith("**Error:** RuntimeError: placement broke")
+        assert s.sim is None and s.policy is None and s.placement is None
+        assert "pickandplace did not load" in s.ui.space_md.content and s.ui.card_md.content == ""
+        assert list(s.ui.agent_dd.options) == ["(none)"], "the old env's agents are not offered"
+        monkeypatch.setattr(app.session.Placement, "of", real)
+        for command in (cmd.Play(), cmd.RandomGoal(), cmd.SetGoal(np.array([1.3, 0.75, 0.42]))):
+            s.enqueue(command)
+            s.wait_idle()
+            assert s.ui.message.content == f"**Refused:** {app.session.NO_ENV}", command
+
+        def no_card(*_):
+            raise RuntimeError("card broke")
+
+        def no_clearing():
+            raise RuntimeError("clearing broke")
+
+        monkeypatch.setattr(app.session, "agent_card", no_card)
+        monkeypatch.setattr(s, "_show_agent", no_clearing)  # the refusal is still the one said
+        s.enqueue(cmd.LoadAgent("push-objgrip-futureactual"))
+        s.wait_idle()
+        assert s.ui.message.content.startswith("**Error:** RuntimeError: card broke"), s.ui.message.content
+        monkeypatch.undo()
+        s.enqueue(cmd.LoadEnv("push"))  # a switch that works brings all of it back
+        s.enqueue(cmd.Play())
+        s.wait_idle()
+        assert s.sim.env_name == "push" and s.agent_name == "push-objgrip-futureactual"
+        assert s.rollout is not None and "OBJGRIP-fa" in s.ui.card_md.content
+    finally:
+        s.close()
+
+
 def test_the_checkpoint_dot_sits_on_the_curve_or_at_its_last_tested_level():
     from app.jobs_panel import mark_dot
 
