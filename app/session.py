@@ -48,6 +48,7 @@ COMPARE_COMMANDS = (cmd.SetAgentB, cmd.Evaluate)
 #: What acts on the loaded env. After a switch that failed there is none, and these are
 #: refused by that reason rather than failing on whatever half of two envs was left.
 NEEDS_ENV = (
+    cmd.LoadAgent,
     cmd.SetGoal,
     cmd.ClickGoal,
     cmd.SetHeight,

@@ -800,10 +800,21 @@ def test_an_env_switch_that_fails_partway_leaves_no_env_and_later_refusals_keep_
         assert "pickandplace did not load" in s.ui.space_md.content and s.ui.card_md.content == ""
         assert list(s.ui.agent_dd.options) == ["(none)"], "the old env's agents are not offered"
         monkeypatch.setattr(app.session.Placement, "of", real)
-        for command in (cmd.Play(), cmd.RandomGoal(), cmd.SetGoal(np.array([1.3, 0.75, 0.42]))):
+        for command in (
+            cmd.Play(),
+            cmd.RandomGoal(),
+            cmd.SetGoal(np.array([1.3, 0.75, 0.42])),
+            cmd.LoadAgent("push-objgrip-futureactual"),
+        ):
             s.enqueue(command)
             s.wait_idle()
             assert s.ui.message.content == f"**Refused:** {app.session.NO_ENV}", command
+        assert s.policy is None
+        s.enqueue(cmd.LoadEnv("push"))  # a switch that works brings all of it back
+        s.enqueue(cmd.Play())
+        s.wait_idle()
+        assert s.sim.env_name == "push" and s.agent_name == "push-objgrip-futureactual"
+        assert s.rollout is not None and "OBJGRIP-fa" in s.ui.card_md.content
 
         def no_card(*_):
             raise RuntimeError("card broke")
@@ -811,17 +822,15 @@ def test_an_env_switch_that_fails_partway_leaves_no_env_and_later_refusals_keep_
         def no_clearing():
             raise RuntimeError("clearing broke")
 
+        # A refusal whose clearing of the view fails as well still says the refusal's reason.
         monkeypatch.setattr(app.session, "agent_card", no_card)
-        monkeypatch.setattr(s, "_show_agent", no_clearing)  # the refusal is still the one said
-        s.enqueue(cmd.LoadAgent("push-objgrip-futureactual"))
+        monkeypatch.setattr(s, "_show_agent", no_clearing)
+        shutil.copytree(
+            lab.agents.checkpoints_dir / "push-objgrip-futureactual", lab.runs_dir / "b" / "checkpoint"
+        )
+        s.enqueue(cmd.LoadAgent("runs/b"))
         s.wait_idle()
         assert s.ui.message.content.startswith("**Error:** RuntimeError: card broke"), s.ui.message.content
-        monkeypatch.undo()
-        s.enqueue(cmd.LoadEnv("push"))  # a switch that works brings all of it back
-        s.enqueue(cmd.Play())
-        s.wait_idle()
-        assert s.sim.env_name == "push" and s.agent_name == "push-objgrip-futureactual"
-        assert s.rollout is not None and "OBJGRIP-fa" in s.ui.card_md.content
     finally:
         s.close()
 
