@@ -140,6 +140,7 @@ class Tick(Command):
 class EvaluationDone(Command):
     """An evaluation thread's result, handed to the worker that owns the tab."""
 
+    ticket: int  # which evaluation: one stopped since is dropped
     name_a: str
     name_b: str
     result_a: dict

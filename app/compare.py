@@ -81,8 +81,8 @@ def evaluate_pair(
     return ra, rb
 
 
-class _TabClosed(Exception):
-    """Stops an evaluation thread when its tab goes away."""
+class _Stopped(Exception):
+    """Stops an evaluation thread when its tab goes away or its agents change."""
 
 
 class PairEvaluation:
@@ -97,6 +97,15 @@ class PairEvaluation:
         self.bar = bar
         self.closed = closed
         self.thread: threading.Thread | None = None
+        # The current evaluation's number: `done` hands it back, and a result under another
+        # (one stopped after it finished, its command still queued) is stale.
+        self.ticket = 0
+        self._stopped = threading.Event()
+
+    @property
+    def running(self) -> bool:
+        """One is running and not stopped (a stopped one ends at its next episode, unseen)."""
+        return self.thread is not None and self.thread.is_alive() and not self._stopped.is_set()
 
     def start(
         self,
@@ -104,30 +113,46 @@ class PairEvaluation:
         b: Policy,
         episodes: int,
         seed: int,
-        done: Callable[[dict, dict], None],
+        done: Callable[[int, dict, dict], None],
         failed: Callable[[str], None],
     ) -> None:
-        if self.thread is not None and self.thread.is_alive():
+        if self.running:
             raise ValueError("an evaluation is already running")
+        self.ticket += 1
+        ticket, stopped = self.ticket, threading.Event()
+        self._stopped = stopped
         self.bar.visible, self.bar.value = True, 0.0
 
         def progress(fraction: float) -> None:
-            if self.closed.is_set():
-                raise _TabClosed
+            if self.closed.is_set() or stopped.is_set():
+                raise _Stopped
             self.bar.value = 100.0 * fraction
 
         def run() -> None:
             try:
                 ra, rb = evaluate_pair(a, b, episodes, seed, progress)
-            except _TabClosed:
+            except _Stopped:
                 return
             except Exception as e:  # shown, never raised into a dead thread
-                failed(f"{type(e).__name__}: {e}")
+                if not stopped.is_set():
+                    self.bar.visible = False
+                    failed(f"{type(e).__name__}: {e}")
                 return
-            done(ra, rb)
+            if not stopped.is_set():
+                self.bar.visible = False
+                done(ticket, ra, rb)
 
         self.thread = threading.Thread(target=run, name="evaluate-pair", daemon=True)
         self.thread.start()
+
+    def cancel(self) -> bool:
+        """Stop the running evaluation (its agents are no longer the tab's); True if one ran."""
+        was = self.running
+        self._stopped.set()
+        self.ticket += 1  # a result already on its way is stale too
+        if was:
+            self.bar.visible = False
+        return was
 
 
 def evaluation_table(name_a: str, name_b: str, ra: dict, rb: dict, seed: int) -> str:

@@ -42,6 +42,7 @@ INDEX_TTL_S = 0.5  # tabs asking within this share one scan
 #: continuations are `protoge train --init`, for users who know what they are asking.
 TRANSFER_ENVS = ("pushandreach",)
 LOG_TAIL_BYTES = 1500
+GONE = "its run directory is gone"  # what a live child's row says when its files were deleted
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -79,16 +80,17 @@ class JobInfo:
     config: dict
     progress: dict
     metrics: list[dict]
-    error: str = ""
+    error: str = ""  # why it failed, or, while running, what is wrong with its files
+    asked: int | None = None  # the episodes job.json asked for: a count before the trainer's first record
 
     @property
     def counts(self) -> tuple[int, int | None]:
         """(episodes done, episodes to train): the trainer's record, else (before its first
         record) the job's own request; None where neither says a count."""
         progress = rundir.Progress(self.progress)
-        asked = self.config.get("episodes")
         if progress.total is not None:
             return progress.episodes, progress.total
+        asked = self.config.get("episodes", self.asked)
         return progress.episodes, asked if isinstance(asked, int) and not isinstance(asked, bool) else None
 
     @property
@@ -235,13 +237,21 @@ class JobManager:
             jobs.append(self._with_status(info))
         for gone in set(self._index) - seen:
             del self._index[gone]
+        # A child whose run directory was deleted under it still runs (until its next save
+        # fails): listed, so it counts toward the limit and can be cancelled.
+        for name, proc in sorted(self.procs.items()):
+            if name not in seen and proc.poll() is None:
+                jobs.append(JobInfo(name, self.runs_dir / name, "running", {}, {}, [], GONE))
         return jobs
 
     def _with_status(self, info: JobInfo) -> JobInfo:
         """Status from the files plus whether the recorded process still runs."""
-        if info.status.startswith("unreadable"):
-            return info
         proc = self.procs.get(info.name)
+        if info.status.startswith("unreadable"):
+            # Its files say nothing trustworthy, but a child of ours that still runs is running:
+            # it counts toward the limit and can be cancelled.
+            alive = proc is not None and proc.poll() is None
+            return _replace(info, "running", info.status) if alive else info
         recorded = info.progress.get("status")
         if (proc is not None and proc.poll() is None) or (
             proc is None and recorded == rundir.RUNNING and rundir.owner_alive(info.progress, info.path)
@@ -297,16 +307,18 @@ def _record_early_cancel(path: Path, pid: int) -> None:
 def _read_job(name: str, path: Path) -> JobInfo:
     try:
         config = rundir.read_json_object(path / rundir.CONFIG)
-        rundir.read_json_object(path / rundir.JOB)  # its owner and command are for people; odd is unreadable
+        job = rundir.read_json_object(path / rundir.JOB)  # its owner and command are for people
         progress = rundir.read_json_object(path / rundir.PROGRESS)
         metrics = rundir.read_metrics(path / rundir.METRICS)
     except rundir.UnreadableFile as e:
         return JobInfo(name, path, f"unreadable ({e})", {}, {}, [])
-    return JobInfo(name, path, "", config, progress, metrics)
+    spec = job.get("spec")
+    asked = spec.get("episodes") if isinstance(spec, dict) else None  # counts() checks its type
+    return JobInfo(name, path, "", config, progress, metrics, asked=asked)
 
 
 def _replace(info: JobInfo, status: str, error: str = "") -> JobInfo:
-    return JobInfo(info.name, info.path, status, info.config, info.progress, info.metrics, error)
+    return JobInfo(info.name, info.path, status, info.config, info.progress, info.metrics, error, info.asked)
 
 
 def _tail(path: Path) -> str:

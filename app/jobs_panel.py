@@ -235,7 +235,7 @@ class JobsPanel:
 
     def _refresh(self) -> None:
         jobs = self.jobs.list()
-        key = [(j.name, j.status, j.progress.get("episodes"), len(j.metrics)) for j in jobs]
+        key = [(j.name, j.status, j.error, j.progress.get("episodes"), len(j.metrics)) for j in jobs]
         if key == self._last_key:
             return
         self._last_key = key
@@ -247,7 +247,8 @@ class JobsPanel:
             succ = f"{j.metrics[-1]['test_success']:.2f}" if j.metrics else "-"
             done, total = j.counts
             counts = escape(f"{done}/{'?' if total is None else total}")
-            rows.append(f"| {escape(j.name)} | {escape(j.status)} | {counts} | {succ} | {time_left(j)} |")
+            status = f"{j.status} ({j.error})" if j.status == "running" and j.error else j.status
+            rows.append(f"| {escape(j.name)} | {escape(status)} | {counts} | {succ} | {time_left(j)} |")
         errors = [
             f"**{escape(j.name)} failed:**\n{code_block(j.error)}"
             for j in jobs[-8:]

@@ -43,6 +43,7 @@ from scenes.viser_scene import MujocoScene
 
 log = logging.getLogger("protoge.lab")
 WATCH_EVERY_S = 2.0  # how often a watching tab looks for its job's next checkpoint
+WAITING = -1  # the watched stamp while the job has no checkpoint yet (real stamps are mtimes)
 #: What the Compare tab's widgets ask for: their failures are said in that tab as well.
 COMPARE_COMMANDS = (cmd.SetAgentB, cmd.Evaluate)
 #: What acts on the loaded env. After a switch that failed there is none, and these are
@@ -369,7 +370,10 @@ class Session:
         self._show_agent()
 
     def _show_agent(self) -> None:
-        """The rollout, its verdict, the Protoge and the value map shown were the last agent's."""
+        """The rollout, its verdict, the Protoge and the value map shown were the last agent's
+        (as were a message about them and a running A-against-B evaluation)."""
+        self._stop_evaluation("agent A changed")
+        self.show_message(GOAL_HINT)
         if self.compare is not None:
             self.compare.rename_a(self.agent_name or "(none)")
         self._forget_rollout()
@@ -390,6 +394,7 @@ class Session:
         self.start_seed = seed
         self._sync_height()  # the env drew a new goal
         self._forget_rollout()
+        self.show_message(GOAL_HINT)  # a refusal or an export of the last start state is no news
         self.ui.result.content = f"Result: no rollout yet (start seed {seed})"
         self._show_goal()
         self._refresh_value_map()
@@ -400,7 +405,7 @@ class Session:
         if g.shape == (3,) and self.sim.coarse.dim > 3:  # a point for the part placed; keep the rest
             g = self.placement.place(self.sim.goal, g)
         self.sim.set_goal(g)
-        self._goal_changed()
+        self._goal_moved()
 
     def _place(self, part: str) -> None:
         """Clicks and Set goal now place `part`; the outline and the Height slider follow it."""
@@ -447,9 +452,15 @@ class Session:
     def _random_goal(self) -> None:
         assert self.sim is not None
         self.sim.random_goal(self.rng)
+        self._goal_moved()
+
+    def _goal_moved(self) -> None:
+        """A typed or drawn goal in the air sets the Height slider and the click plane, so the
+        next click keeps that height rather than dropping the goal to the old plane."""
         before = self.click_height
         self._sync_height()
-        if self.click_height != before and self.sim.coarse.dim == 3:  # (dim > 3: _goal_changed does)
+        moved = abs(self.click_height - before) > 1e-9  # the slider's own move lands here unmoved
+        if moved and self.sim is not None and self.sim.coarse.dim == 3:  # (dim > 3: _goal_changed does)
             self._refresh_value_map()  # the map lies on the plane, which moved with the goal
         self._goal_changed()
 
@@ -559,16 +570,23 @@ class Session:
             self.watching, self.watched_stamp = run, None
         name = f"runs/{run}"
         try:
-            stamp = policy_stamp(self.agents.path(name))
+            path = self.agents.path(name)
+            stamp = policy_stamp(path)
         except (CheckpointError, OSError, ValueError):
-            self.show_message(
-                f"Watching **{escape(run)}**: no checkpoint yet "
-                "(one comes with each evaluation, and with a cancel)"
-            )
+            if not (self.agents.runs_dir / run).is_dir():
+                self.watching, self.watched_stamp = None, None
+                self.jobs_panel.mark(None)
+                self.show_message(f"Stopped watching **{escape(run)}**: its run directory is gone.")
+            elif self.watched_stamp != WAITING:  # said once: a refusal meanwhile stays in view
+                self.watched_stamp = WAITING
+                self.show_message(
+                    f"Watching **{escape(run)}**: no checkpoint yet "
+                    "(one comes with each evaluation, and with a cancel)"
+                )
             return
         if stamp == self.watched_stamp:
             return
-        policy = load_policy(self.agents.path(name))
+        policy = load_policy(path)
         self.watched_stamp = stamp
         if self.sim is None or policy.env != self.sim.env_name:
             self._load_env(cmd.LoadEnv(policy.env, None))
@@ -650,23 +668,23 @@ class Session:
     def _set_agent_b(self, name: str) -> None:
         """Show agent B beside A (same env), or stop comparing with "(none)"."""
         self.ui_b.note_md.content = ""  # an earlier refusal is no longer news
+        self._stop_evaluation("agent B changed")
         compared = self.compare is not None
         if compared:
             self.compare.remove()
         self.compare, self.policy_b, self.name_b, self.rollout_b = None, None, None, None
         if name == "(none)" or self.sim is None:
-            self.ui_b.agent_b_dd.value = "(none)"
-            if compared:  # the verdict line named B
-                self._forget_rollout()
-                self.ui.result.content = "Result: comparison stopped; press Play"
-            self.client.camera.position, self.client.camera.look_at = (
-                views.DEFAULT["position"],
-                views.DEFAULT["look_at"],
-            )
+            self._stop_comparing(compared)
             return
-        policy = load_policy(self.agents.path(name))
-        if policy.env != self.sim.env_name:
-            raise ValueError(f"agent {name} was trained on {policy.env}, the scene is {self.sim.env_name}")
+        try:
+            policy = load_policy(self.agents.path(name))
+            if policy.env != self.sim.env_name:
+                raise ValueError(
+                    f"agent {name} was trained on {policy.env}, the scene is {self.sim.env_name}"
+                )
+        except Exception:
+            self._quietly(lambda: self._stop_comparing(compared))  # not half a comparison
+            raise
         self.policy_b, self.name_b = policy, name
         self.ui_b.agent_b_dd.value = name
         self.compare = CompareView(
@@ -677,6 +695,20 @@ class Session:
         self._forget_rollout()
         self.ui.result.content = "Result: comparing; press Play"
         self._show_goal()
+
+    def _stop_comparing(self, compared: bool) -> None:
+        self.ui_b.agent_b_dd.value = "(none)"
+        if compared:  # the verdict line named B
+            self._forget_rollout()
+            self.ui.result.content = "Result: comparison stopped; press Play"
+        self.client.camera.position, self.client.camera.look_at = (
+            views.DEFAULT["position"],
+            views.DEFAULT["look_at"],
+        )
+
+    def _stop_evaluation(self, why: str) -> None:
+        if self.evaluation.cancel():
+            self.ui_b.eval_md.content = f"Evaluation stopped: {why}."
 
     def _evaluate(self, episodes: int) -> None:
         """Score A and B on the same episodes without blocking the tab."""
@@ -690,7 +722,9 @@ class Session:
             self.policy_b,
             episodes,
             seed,
-            done=lambda ra, rb: self.enqueue(cmd.EvaluationDone(name_a, name_b, ra, rb, seed)),
+            done=lambda ticket, ra, rb: self.enqueue(
+                cmd.EvaluationDone(ticket, name_a, name_b, ra, rb, seed)
+            ),
             failed=lambda why: setattr(self.ui_b.eval_md, "content", f"**Error:** {escape(why)}"),
         )
         self.ui_b.eval_md.content = (
@@ -698,6 +732,8 @@ class Session:
         )
 
     def _evaluation_done(self, c: cmd.EvaluationDone) -> None:
+        if c.ticket != self.evaluation.ticket:
+            return  # stopped after it finished, before this arrived: its agents are no longer shown
         self.ui_b.eval_md.content = evaluation_table(c.name_a, c.name_b, c.result_a, c.result_b, c.seed)
         self.last_evaluation = (c.result_a, c.result_b)
 

@@ -21,6 +21,7 @@ from app.jobs import JobSpec
 from app.markdown import escape
 from app.server import Lab
 from app.session import Session
+from app.tab_widgets import GOAL_HINT
 from app.train_process import train_command, train_config
 from tests.conftest import TINY_ARGS, HeadlessClient, free_port, wait_for
 
@@ -514,8 +515,9 @@ def test_pushandreach_clicks_place_the_box_or_the_gripper_target_as_chosen(lab):
         assert s.ui.height.max == pytest.approx(0.3)  # the slider spans the gripper range's 0.3 m
         s.enqueue(cmd.SetHeight(0.4))  # above its top: refused, the plane stays where it was
         s.wait_idle()
+        # The plane stays at the typed goal's height (0.2), which moved it from the slider's 0.1.
         assert "Height must be in \\[0, 0.30\\]" in s.ui.message.content and s.click_height == pytest.approx(
-            0.1
+            0.2
         )
         s.enqueue(cmd.SetGoalPart("object"))
         s._on_scene_click(SimpleNamespace(ray_origin=(1.25, 0.7, 2.0), ray_direction=down))
@@ -1026,3 +1028,125 @@ def test_text_from_an_agents_files_reaches_the_page_inert(lab, tiny_checkpoints)
             assert "<img" not in text and "&lt;img" in text, text
     finally:
         s.close()
+
+
+def test_watching_a_job_with_no_checkpoint_says_so_once_and_a_deleted_run_ends_the_watch(lab, monkeypatch):
+    import app.session
+
+    monkeypatch.setattr(app.session, "WATCH_EVERY_S", 0.05)
+    run = lab.runs_dir / "pending"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"env": "push", "episodes": 100}))
+    s = session(lab)
+    try:
+        s.enqueue(cmd.Watch("pending"))
+        s.wait_idle()
+        assert "Watching **pending**: no checkpoint yet" in s.ui.message.content
+        s.enqueue(cmd.SetGoal(np.array([9.0, 0.75, 0.42])))  # refused while the watch polls
+        s.wait_idle()
+        time.sleep(0.5)  # about ten polls
+        assert s.ui.message.content.startswith("**Refused:** goal x=9.000"), s.ui.message.content
+        shutil.rmtree(run)
+        assert wait_for(lambda: s.watching is None, 10)
+        assert s.ui.message.content == "Stopped watching **pending**: its run directory is gone."
+    finally:
+        s.close()
+
+
+def test_a_typed_goal_in_the_air_moves_the_click_plane_and_a_reset_clears_old_news(lab):
+    s = session(lab)
+    try:
+        s.enqueue(cmd.LoadEnv("pickandplace"))
+        s.enqueue(cmd.SetGoal(np.array([1.3, 0.75, 0.7])))
+        s.wait_idle()
+        lifted = 0.7 - s.placement.low[2]
+        assert s.click_height == pytest.approx(lifted) and s.ui.height.value == round(lifted, 2)
+        s.enqueue(cmd.ClickGoal(np.array([1.35, 0.8, 2.0]), np.array([0.0, 0.0, -1.0])))
+        s.wait_idle()
+        np.testing.assert_allclose(s.sim.goal, [1.35, 0.8, 0.7], atol=1e-9)  # the click kept the height
+        s.enqueue(cmd.SetGoal(np.array([9.0, 0.75, 0.7])))
+        s.wait_idle()
+        assert s.ui.message.content.startswith("**Refused:**")
+        s.enqueue(cmd.Reset(7))  # a new start state and goal: the refusal was about the last one
+        s.wait_idle()
+        assert s.ui.message.content == GOAL_HINT
+    finally:
+        s.close()
+
+
+def test_an_evaluation_stops_when_its_agents_change_and_a_stale_result_is_dropped(lab):
+    s = session(lab)
+    try:
+        s.enqueue(cmd.SetAgentB("push-objgrip-futureactual"))
+        s.enqueue(cmd.Evaluate(1000))
+        s.wait_idle()
+        assert s.evaluation.running and s.ui_b.eval_bar.visible
+        s.enqueue(cmd.SetAgentB("(none)"))
+        s.wait_idle()
+        assert not s.evaluation.running and not s.ui_b.eval_bar.visible
+        assert s.ui_b.eval_md.content == "Evaluation stopped: agent B changed."
+        s.enqueue(cmd.SetAgentB("push-objgrip-futureactual"))
+        s.enqueue(cmd.Evaluate(3))  # not refused as "already running"
+        s.wait_idle()
+        assert wait_for(lambda: s.last_evaluation is not None, 60), s.ui_b.note_md.content
+        assert s.last_evaluation[0]["episodes"] == 3 and "3 episodes" in s.ui_b.eval_md.content
+        assert not s.ui_b.eval_bar.visible  # the bar goes with its evaluation
+        table = s.ui_b.eval_md.content
+        s.enqueue(cmd.EvaluationDone(s.evaluation.ticket - 1, "a", "b", {}, {}, 0))  # stopped meanwhile
+        s.wait_idle()
+        assert s.ui_b.eval_md.content == table
+    finally:
+        s.close()
+
+
+def test_a_live_job_whose_files_are_deleted_or_broken_still_counts_and_can_be_cancelled(lab):
+    import subprocess
+
+    from app.jobs import GONE
+
+    jobs = lab.jobs
+    broken = lab.runs_dir / "broken"
+    broken.mkdir(parents=True)
+    (broken / "config.json").write_text("{broken")
+    for name in ("gone", "broken"):  # children of this lab, as _start makes them
+        jobs.procs[name] = subprocess.Popen(["sleep", "60"], start_new_session=True)
+    try:
+        listed = {j.name: j for j in jobs.list(fresh=True)}
+        assert listed["gone"].status == "running" and listed["gone"].error == GONE
+        assert listed["broken"].status == "running" and "config.json: not JSON" in listed["broken"].error
+        with pytest.raises(ValueError, match="at most 2 jobs run at once"):
+            jobs.launch(JobSpec(env="reach", goal="grip", episodes=10, extra_args=TINY))
+        for name in ("gone", "broken"):
+            jobs.cancel(name)
+            assert jobs.procs[name].poll() is not None
+        listed = {j.name: j.status for j in jobs.list(fresh=True)}
+        assert "gone" not in listed and listed["broken"] != "running"
+    finally:
+        for proc in jobs.procs.values():
+            proc.kill()
+
+
+def test_a_refused_agent_b_stops_the_comparison_whole(lab):
+    from app import views
+
+    s = session(lab)
+    try:
+        s.enqueue(cmd.SetAgentB("push-objgrip-futureactual"))
+        s.enqueue(cmd.Play())
+        s.wait_idle()
+        assert wait_for(lambda: "Final:" in s.ui.result.content, 30)
+        s.enqueue(cmd.SetAgentB("runs/missing"))
+        s.wait_idle()
+        assert s.ui.message.content.startswith("**Refused:**") and s.compare is None
+        assert s.ui.result.content == "Result: comparison stopped; press Play", "no verdict naming B"
+        assert s.ui_b.agent_b_dd.value == "(none)"
+        np.testing.assert_allclose(s.client.camera.position, views.DEFAULT["position"])
+    finally:
+        s.close()
+
+
+def test_a_job_shows_the_episodes_it_asked_for_before_its_trainer_writes(lab):
+    run = lab.runs_dir / "starting"
+    run.mkdir(parents=True)
+    (run / "job.json").write_text(json.dumps({"kind": "train", "spec": {"episodes": 40}}))
+    assert {j.name: j.counts for j in lab.jobs.list(fresh=True)}["starting"] == (0, 40)
