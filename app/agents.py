@@ -52,6 +52,19 @@ class Agents:
         self.runs_dir = Path(runs_dir)
         self.checkpoints_dir = Path(checkpoints_dir)
 
+    def public(self, text: str) -> str:
+        """`text` with the lab's two directories written as the lab names them (`runs/`,
+        `checkpoints/`): a refusal shown in any visitor's tab says which agent, not where the
+        server keeps its files (the server's log keeps the full path)."""
+        forms = {
+            (form, shown)
+            for root, shown in ((self.runs_dir, "runs"), (self.checkpoints_dir, "checkpoints"))
+            for form in (str(root.resolve()), str(root.absolute()))
+        }
+        for form, shown in sorted(forms, key=lambda f: -len(f[0])):  # a root inside the other first
+            text = text.replace(form, shown)
+        return text
+
     def list(self) -> dict[str, dict]:
         """name -> metadata, for every readable checkpoint (unreadable ones are skipped)."""
         out: dict[str, dict] = {}

@@ -196,7 +196,7 @@ class JobsPanel:
             # still holds the last number it took, and that is what runs.
             self.message(f"Started job **{escape(name)}**: {spec.episodes} episodes{rounded}")
         except (ValueError, CheckpointError) as e:
-            self.message(f"**Refused:** {escape(str(e))}")
+            self.message(f"**Refused:** {escape(self.agents.public(str(e)))}")
         self.refresh()
 
     def _cancel(self) -> None:
@@ -213,7 +213,7 @@ class JobsPanel:
             self.jobs.cancel(name)
             self.message(f"Cancelled {escape(name)}")
         except (ValueError, OSError) as e:
-            self.message(f"**Refused:** {escape(str(e))}")
+            self.message(f"**Refused:** {escape(self.agents.public(str(e)))}")
         self.refresh()
 
     def _watch(self) -> None:

@@ -213,11 +213,13 @@ class Session:
                 raise ValueError(NO_ENV)
             self._handler_table[type(command)](command)
         except (GoalError, CheckpointError, ValueError) as e:
-            self._refuse(f"**Refused:** {escape(str(e))}", isinstance(command, COMPARE_COMMANDS))
+            self._refuse(
+                f"**Refused:** {escape(self.agents.public(str(e)))}", isinstance(command, COMPARE_COMMANDS)
+            )
         except Exception as e:  # keep the tab alive whatever one command does
             if not self.closed.is_set():
                 log.exception("command %s failed", type(command).__name__)
-                text = f"**Error:** {type(e).__name__}: {escape(str(e))}"
+                text = f"**Error:** {type(e).__name__}: {escape(self.agents.public(str(e)))}"
                 self._refuse(text, isinstance(command, COMPARE_COMMANDS))
         finally:
             if queued:

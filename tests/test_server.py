@@ -431,7 +431,8 @@ def test_a_corrupt_agent_is_refused_and_the_tab_keeps_working(lab, tiny_checkpoi
         s.wait_idle()
         message = s.ui.message.content
         assert message.startswith("**Refused:** ") and "contents do not match the SHA-256" in message
-        assert escape(str(weights.resolve())) in message, message  # file-derived text is inert
+        # file-derived text is inert, and names the file as the lab does, not where the server keeps it
+        assert escape("runs/broken/checkpoint/weights.safetensors") in message, message
         s.enqueue(cmd.LoadAgent("push-objgrip-futureactual"))
         s.enqueue(cmd.RandomGoal())
         s.enqueue(cmd.Play())
@@ -1150,3 +1151,19 @@ def test_a_job_shows_the_episodes_it_asked_for_before_its_trainer_writes(lab):
     run.mkdir(parents=True)
     (run / "job.json").write_text(json.dumps({"kind": "train", "spec": {"episodes": 40}}))
     assert {j.name: j.counts for j in lab.jobs.list(fresh=True)}["starting"] == (0, 40)
+
+
+def test_a_refusal_names_the_agent_as_the_lab_does_not_the_servers_directories(lab):
+    s = session(lab)
+    try:
+        s.enqueue(cmd.LoadAgent("nonexistent"))
+        s.wait_idle()
+        text = s.ui.message.content
+        assert text.startswith("**Refused:**") and "checkpoints/nonexistent" in text, text
+        assert str(lab.agents.checkpoints_dir.resolve()) not in text
+    finally:
+        s.close()
+    nested = Agents(lab.runs_dir, lab.runs_dir / "ckpt")  # one root inside the other
+    assert nested.public(f"{lab.runs_dir.resolve()}/ckpt/a and {lab.runs_dir.resolve()}/b") == (
+        "checkpoints/a and runs/b"
+    )
