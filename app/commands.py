@@ -149,5 +149,22 @@ class EvaluationDone(Command):
 
 
 @dataclass(frozen=True)
+class EvaluationFailed(Command):
+    """An evaluation thread's failure, said by the worker (after a stop, not at all)."""
+
+    ticket: int
+    why: str
+
+
+@dataclass(frozen=True)
+class Say(Command):
+    """A message from another thread (a refused widget value, a job's news), put in line with
+    the commands queued before it, so a goal hint they write later cannot hide it."""
+
+    text: str
+    compare: bool = False
+
+
+@dataclass(frozen=True)
 class RefreshAgents(Command):
     """A job finished: offer its agent without disturbing the current choice."""

@@ -97,15 +97,18 @@ class PairEvaluation:
         self.bar = bar
         self.closed = closed
         self.thread: threading.Thread | None = None
-        # The current evaluation's number: `done` hands it back, and a result under another
-        # (one stopped after it finished, its command still queued) is stale.
+        # The current evaluation's number: `done` and `failed` hand it back, and news under
+        # another (one stopped after it finished, its command still queued) is stale.
         self.ticket = 0
         self._stopped = threading.Event()
+        self.open = False  # started, and neither finished (its news shown) nor stopped
 
-    @property
-    def running(self) -> bool:
-        """One is running and not stopped (a stopped one ends at its next episode, unseen)."""
-        return self.thread is not None and self.thread.is_alive() and not self._stopped.is_set()
+    def finish(self, ticket: int) -> bool:
+        """The worker is about to show `ticket`'s news: True if it is the open evaluation's."""
+        if not self.open or ticket != self.ticket:
+            return False
+        self.open, self.bar.visible = False, False
+        return True
 
     def start(
         self,
@@ -114,13 +117,13 @@ class PairEvaluation:
         episodes: int,
         seed: int,
         done: Callable[[int, dict, dict], None],
-        failed: Callable[[str], None],
+        failed: Callable[[int, str], None],
     ) -> None:
-        if self.running:
+        if self.open:
             raise ValueError("an evaluation is already running")
         self.ticket += 1
         ticket, stopped = self.ticket, threading.Event()
-        self._stopped = stopped
+        self._stopped, self.open = stopped, True
         self.bar.visible, self.bar.value = True, 0.0
 
         def progress(fraction: float) -> None:
@@ -134,20 +137,17 @@ class PairEvaluation:
             except _Stopped:
                 return
             except Exception as e:  # shown, never raised into a dead thread
-                if not stopped.is_set():
-                    self.bar.visible = False
-                    failed(f"{type(e).__name__}: {e}")
+                failed(ticket, f"{type(e).__name__}: {e}")
                 return
-            if not stopped.is_set():
-                self.bar.visible = False
-                done(ticket, ra, rb)
+            done(ticket, ra, rb)
 
         self.thread = threading.Thread(target=run, name="evaluate-pair", daemon=True)
         self.thread.start()
 
     def cancel(self) -> bool:
-        """Stop the running evaluation (its agents are no longer the tab's); True if one ran."""
-        was = self.running
+        """Stop the open evaluation (its agents are no longer the tab's), running or with its
+        result on the way; True if there was one."""
+        was, self.open = self.open, False
         self._stopped.set()
         self.ticket += 1  # a result already on its way is stale too
         if was:

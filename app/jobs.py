@@ -239,10 +239,10 @@ class JobManager:
             del self._index[gone]
         # A child whose run directory was deleted under it still runs (until its next save
         # fails): listed, so it counts toward the limit and can be cancelled.
-        for name, proc in sorted(self.procs.items()):
+        for name, proc in self.procs.items():
             if name not in seen and proc.poll() is None:
                 jobs.append(JobInfo(name, self.runs_dir / name, "running", {}, {}, [], GONE))
-        return jobs
+        return sorted(jobs, key=lambda j: j.name)  # oldest first, as the names' stamps say
 
     def _with_status(self, info: JobInfo) -> JobInfo:
         """Status from the files plus whether the recorded process still runs."""

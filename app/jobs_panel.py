@@ -250,7 +250,7 @@ class JobsPanel:
             status = f"{j.status} ({j.error})" if j.status == "running" and j.error else j.status
             rows.append(f"| {escape(j.name)} | {escape(status)} | {counts} | {succ} | {time_left(j)} |")
         errors = [
-            f"**{escape(j.name)} failed:**\n{code_block(j.error)}"
+            f"**{escape(j.name)} failed:**\n{code_block(self.agents.public(j.error))}"
             for j in jobs[-8:]
             if j.status == "failed" and j.error
         ]

@@ -60,6 +60,8 @@ NEEDS_ENV = (
     cmd.Step,
     cmd.SuccessMap,
     cmd.Export,
+    cmd.SetAgentB,
+    cmd.Evaluate,
 )
 NO_ENV = "no env is loaded (a failed switch leaves none): choose one in the Env menu"
 #: The Protoge dims the goal line prints (OBJGRIP's 6 whole; ALL's first 6, then a note).
@@ -116,7 +118,7 @@ class Session:
                 client,
                 jobs,
                 agents,
-                self.show_message,
+                lambda text: self.enqueue(cmd.Say(text)),
                 lambda: self.enqueue(cmd.RefreshAgents()),
                 can_run_jobs,
                 on_watch=lambda run: self.enqueue(cmd.Watch(run)),
@@ -145,7 +147,7 @@ class Session:
         try:
             self.enqueue(build())
         except (ValueError, TypeError) as e:
-            self._refuse(f"**Refused:** {escape(str(e))}", compare)
+            self.enqueue(cmd.Say(f"**Refused:** {escape(str(e))}", compare))
 
     def _refuse(self, text: str, compare: bool) -> None:
         """Say why in the Inspect tab's message line and, for the Compare tab's own widgets,
@@ -172,7 +174,7 @@ class Session:
             o = np.array([finite_number(v, "click", -1e6, 1e6) for v in event.ray_origin])
             d = np.array([finite_number(v, "click", -1e6, 1e6) for v in event.ray_direction])
         except (ValueError, TypeError) as e:
-            self.show_message(f"**Refused:** {escape(str(e))}")
+            self.enqueue(cmd.Say(f"**Refused:** {escape(str(e))}"))
             return
         self.enqueue(cmd.ClickGoal(o, d))
 
@@ -248,6 +250,8 @@ class Session:
             cmd.Tick: self._tick,
             cmd.SuccessMap: lambda c: self._success_map(),
             cmd.EvaluationDone: self._evaluation_done,
+            cmd.EvaluationFailed: self._evaluation_failed,
+            cmd.Say: lambda c: self._refuse(c.text, c.compare),
             cmd.Evaluate: lambda c: self._evaluate(c.episodes),
         }
 
@@ -260,18 +264,22 @@ class Session:
             raise TimeoutError("session commands did not finish in time")
 
     def _load_env(self, c: cmd.LoadEnv) -> None:
+        self._stop_evaluation("the env changed")
         if self.sim is not None:
             self.sim.close()
             self.sim = None  # nothing below may step the closed env
         try:
-            self._switch_env(c)
+            chosen = self._switch_env(c)
         except Exception:
             # Half of two envs (the new simulator with the old placement, say) is no state to
             # act on: none is left, and the message line keeps this failure's own reason.
             self._quietly(lambda: self._drop_env(c.env))
             raise
+        if chosen is not None:  # outside the try: a refused agent leaves the env, as any refusal does
+            self._load_agent(chosen)
 
-    def _switch_env(self, c: cmd.LoadEnv) -> None:
+    def _switch_env(self, c: cmd.LoadEnv) -> str | None:
+        """Build the env's scene, simulator and widgets; the agent to load then (None: the tab closed)."""
         scene = self.scenes.get(c.env)
         self._set_agent_b("(none)")  # B was of the old env; the rollout goes with the reset below
         if self.mj_scene is not None:
@@ -279,7 +287,7 @@ class Session:
             self.mj_scene = None
         self.mj_scene = MujocoScene(self.client.scene, scene.bodies, scene.look, stop=self.closed)
         if self.closed.is_set():  # the tab closed mid-build: the rest would go nowhere
-            return
+            return None
         self.mj_scene.follow_camera(
             np.asarray(self.client.camera.position), np.asarray(self.client.camera.look_at)
         )
@@ -299,14 +307,18 @@ class Session:
         chosen = c.agent if c.agent in names else (self.agents.default_agent(c.env) or "(none)")
         self.ui.agent_dd.value = chosen
         self._reset(self.start_seed, force=True)
-        self._load_agent(chosen)
+        return chosen
 
     def _drop_env(self, env: str) -> None:
         if self.sim is not None:
             self.sim.close()
             self.sim = None
         self.placement = None
+        self._set_agent_b("(none)")  # (a switch can fail before it got to B)
         self.ui.agent_dd.options = ["(none)"]  # the old env's agents cannot act here either
+        self.ui_b.agent_b_dd.options = ["(none)"]
+        self.markers.hide_goal()
+        self.region.clear()
         self._show_no_agent(f"none loaded (the env {escape(env)} did not load: see the message line).")
 
     @staticmethod
@@ -345,7 +357,8 @@ class Session:
         try:
             path = self.agents.path(name)
             policy = load_policy(path)
-            if self.sim is not None and policy.env != self.sim.env_name:
+            assert self.sim is not None  # (LoadAgent needs an env; a switch loads after its own)
+            if policy.env != self.sim.env_name:
                 raise ValueError(f"agent {name} was trained on {policy.env}")
             card = agent_card(name, path, policy.meta)
         except Exception:
@@ -379,10 +392,10 @@ class Session:
         if self.compare is not None:
             self.compare.rename_a(self.agent_name or "(none)")
         self._forget_rollout()
+        self._refresh_value_map()  # (with no env: only cleared)
         if self.sim is not None:
             self.ui.result.content = f"Result: no rollout yet (start seed {self.start_seed})"
             self._show_goal()
-            self._refresh_value_map()
 
     def _reset(self, seed: int | None, force: bool = False) -> None:
         """New start state. `None` draws a seed and shows it in the seed box."""
@@ -401,13 +414,18 @@ class Session:
         self._show_goal()
         self._refresh_value_map()
 
-    def _set_goal(self, goal: np.ndarray) -> None:
+    def _set_goal(self, goal: np.ndarray, on_plane: bool = False) -> None:
+        """`on_plane`: the goal lies on the click plane (a click, a slider move), so the slider
+        is not written back; a stale value sent back mid-drag would make the slider jump."""
         assert self.sim is not None and self.placement is not None
         g = np.asarray(goal, dtype=np.float64).reshape(-1)
         if g.shape == (3,) and self.sim.coarse.dim > 3:  # a point for the part placed; keep the rest
             g = self.placement.place(self.sim.goal, g)
         self.sim.set_goal(g)
-        self._goal_moved()
+        if on_plane:
+            self._goal_changed()
+        else:
+            self._goal_moved()
 
     def _place(self, part: str) -> None:
         """Clicks and Set goal now place `part`; the outline and the Height slider follow it."""
@@ -438,17 +456,18 @@ class Session:
 
     def _click_goal(self, c: cmd.ClickGoal) -> None:
         assert self.placement is not None
-        self._set_goal(self.placement.click_point(c.origin, c.direction, self.click_height))
+        self._set_goal(self.placement.click_point(c.origin, c.direction, self.click_height), on_plane=True)
 
     def _set_height(self, c: cmd.SetHeight) -> None:
         """A part placed in the air: the plane the next click lands on, and that target lifted to it."""
-        if self.sim is None or self.placement is None or not self.placement.in_air:
+        assert self.sim is not None and self.placement is not None
+        if not self.placement.in_air:
             return
         self.click_height = self.placement.check_height(c.height)
         self.region.show_height(c.height)
         lifted = self.placement.point(self.sim.goal)
         lifted[2] = self.placement.plane_z(c.height)
-        self._set_goal(lifted)
+        self._set_goal(lifted, on_plane=True)
         self._refresh_value_map()  # after the goal: the map is drawn at the new height
 
     def _random_goal(self) -> None:
@@ -461,8 +480,7 @@ class Session:
         next click keeps that height rather than dropping the goal to the old plane."""
         before = self.click_height
         self._sync_height()
-        moved = abs(self.click_height - before) > 1e-9  # the slider's own move lands here unmoved
-        if moved and self.sim is not None and self.sim.coarse.dim == 3:  # (dim > 3: _goal_changed does)
+        if self.click_height != before and self.sim.coarse.dim == 3:  # (dim > 3: _goal_changed does)
             self._refresh_value_map()  # the map lies on the plane, which moved with the goal
         self._goal_changed()
 
@@ -604,7 +622,8 @@ class Session:
 
     def _export(self) -> None:
         """The played rollout (and B's, when comparing) as files the browser downloads."""
-        if self.rollout is None or self.policy is None or self.sim is None:
+        assert self.sim is not None
+        if self.rollout is None or self.policy is None:
             raise ValueError("play a rollout first, then export it")
         a = Recorded(
             f"A: {self.agent_name}" if self.rollout_b else str(self.agent_name),
@@ -633,7 +652,8 @@ class Session:
 
     def _success_map(self) -> None:
         """Ground truth for the value map: where the agent really gets, from this start."""
-        if self.policy is None or self.sim is None:
+        assert self.sim is not None
+        if self.policy is None:
             raise ValueError("pick an agent first")
         self.ui.success_bar.visible, self.ui.success_bar.value = True, 0.0
         self.ui.value_md.content = self.layers.show_successes(
@@ -675,9 +695,10 @@ class Session:
         if compared:
             self.compare.remove()
         self.compare, self.policy_b, self.name_b, self.rollout_b = None, None, None, None
-        if name == "(none)" or self.sim is None:
+        if name == "(none)":
             self._stop_comparing(compared)
             return
+        assert self.sim is not None  # (SetAgentB needs an env)
         try:
             policy = load_policy(self.agents.path(name))
             if policy.env != self.sim.env_name:
@@ -727,17 +748,21 @@ class Session:
             done=lambda ticket, ra, rb: self.enqueue(
                 cmd.EvaluationDone(ticket, name_a, name_b, ra, rb, seed)
             ),
-            failed=lambda why: setattr(self.ui_b.eval_md, "content", f"**Error:** {escape(why)}"),
+            failed=lambda ticket, why: self.enqueue(cmd.EvaluationFailed(ticket, why)),
         )
         self.ui_b.eval_md.content = (
             f"Evaluating A and B on {episodes} episodes (seeds {seed}..{seed + episodes - 1})..."
         )
 
     def _evaluation_done(self, c: cmd.EvaluationDone) -> None:
-        if c.ticket != self.evaluation.ticket:
+        if not self.evaluation.finish(c.ticket):
             return  # stopped after it finished, before this arrived: its agents are no longer shown
         self.ui_b.eval_md.content = evaluation_table(c.name_a, c.name_b, c.result_a, c.result_b, c.seed)
         self.last_evaluation = (c.result_a, c.result_b)
+
+    def _evaluation_failed(self, c: cmd.EvaluationFailed) -> None:
+        if self.evaluation.finish(c.ticket):
+            self.ui_b.eval_md.content = f"**Error:** {escape(self.agents.public(c.why))}"
 
     def close(self) -> None:
         self.closed.set()

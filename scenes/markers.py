@@ -224,6 +224,18 @@ class GoalMarkers:
             self.readout.text = f"Protoge ({space.label()}): " + text
             self.readout.position = tuple(np.asarray(self.goal.position) + np.array([0.0, 0.0, 0.15]))
 
+    def hide_goal(self) -> None:
+        """No env, no goal: nothing of the last env's goal stays drawn."""
+        for handle in (
+            self.goal,
+            self.goal2,
+            self.ghost,
+            self.ghost_object,
+            *self.ghost_fingers,
+            self.readout,
+        ):
+            handle.visible = False
+
     def show_achieved(self, position: np.ndarray | None) -> None:
         """The object's (Reach: the gripper's) position at the frame shown; None: no rollout."""
         self.achieved.visible = position is not None

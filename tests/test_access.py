@@ -160,6 +160,7 @@ def test_a_read_only_lab_offers_no_launch_or_cancel(tmp_path, tiny_checkpoints):
         panel = s.jobs_panel
         assert panel.launch.disabled and panel.cancel_btn.disabled
         panel._launch()  # a raw client can still send the click: refused in the handler too
+        s.wait_idle()
         assert "read-only" in s.ui.message.content
         assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
         assert s.policy is not None  # inspecting and playing still work

@@ -252,6 +252,7 @@ def test_jobs_panel_launches_from_the_gui_and_lists_the_new_agent(lab):
         assert panel.goal.value == "grip"
         panel.episodes.value = 10**9
         panel._launch()
+        s.wait_idle()  # the refusal is said in line with the tab's commands
         assert "Refused" in s.ui.message.content and "episodes" in s.ui.message.content
         assert panel.note.content == s.ui.message.content  # said where the button was pressed, too
         panel.episodes.value = 2
@@ -277,6 +278,7 @@ def test_jobs_panel_launches_from_the_gui_and_lists_the_new_agent(lab):
             panel._launch()
         finally:
             lab.jobs.launch = real_launch
+        s.wait_idle()
         n = train_config(launched[0]).n_envs
         assert launched[0].episodes == n  # whole batches
         assert f"Started job **reach-job**: {n} episodes (whole batches of its envs; 3 asked)" in (
@@ -284,6 +286,7 @@ def test_jobs_panel_launches_from_the_gui_and_lists_the_new_agent(lab):
         )
         panel.episodes.value = 0  # the field no longer clamps in the browser: the launch refuses
         panel._launch()
+        s.wait_idle()  # the refusal is said in line with the tab's commands
         assert (
             "**Refused:** episodes must be in \\[1, " in s.ui.message.content
             and "got 0" in s.ui.message.content
@@ -298,6 +301,7 @@ def test_jobs_panel_launches_from_the_gui_and_lists_the_new_agent(lab):
         panel._refresh_sources()
         assert list(panel.source.options) == ["(none)"]
         panel._launch()
+        s.wait_idle()  # the refusal is said in line with the tab's commands
         assert "Refused" in s.ui.message.content and "choose a trained Push agent" in s.ui.message.content
         panel.kind.value = "train"
         panel._kind_changed()
@@ -639,6 +643,7 @@ def test_compare_two_agents_side_by_side_and_evaluate_both(lab):
         s.ui_b.eval_n.value = 5000  # a bad count typed in Compare: refused there, not only in Inspect
         for cb in s.ui_b.eval_btn._impl.update_cb:
             cb(SimpleNamespace(client=object(), target=s.ui_b.eval_btn))
+        s.wait_idle()  # the refusal is said in line with the tab's commands
         assert "Episodes must be in \\[1, 1000\\]" in s.ui_b.note_md.content, s.ui_b.note_md.content
         s.enqueue(cmd.SetAgentB("push-objgrip-futureactual"))
         s.wait_idle()
@@ -802,6 +807,8 @@ def test_an_env_switch_that_fails_partway_leaves_no_env_and_later_refusals_keep_
         assert s.sim is None and s.policy is None and s.placement is None
         assert "pickandplace did not load" in s.ui.space_md.content and s.ui.card_md.content == ""
         assert list(s.ui.agent_dd.options) == ["(none)"], "the old env's agents are not offered"
+        assert list(s.ui_b.agent_b_dd.options) == ["(none)"] and s.compare is None
+        assert not s.markers.goal.visible and not s.markers.ghost.visible and s.region._handles == []
         monkeypatch.setattr(app.session.Placement, "of", real)
         for command in (
             cmd.Play(),
@@ -1039,17 +1046,22 @@ def test_watching_a_job_with_no_checkpoint_says_so_once_and_a_deleted_run_ends_t
     run.mkdir(parents=True)
     (run / "config.json").write_text(json.dumps({"env": "push", "episodes": 100}))
     s = session(lab)
+    polls = []
+    watch = s._watch
+    monkeypatch.setattr(s, "_watch", lambda r: polls.append(r) or watch(r))
     try:
         s.enqueue(cmd.Watch("pending"))
         s.wait_idle()
         assert "Watching **pending**: no checkpoint yet" in s.ui.message.content
         s.enqueue(cmd.SetGoal(np.array([9.0, 0.75, 0.42])))  # refused while the watch polls
         s.wait_idle()
-        time.sleep(0.5)  # about ten polls
+        seen = len(polls)
+        assert wait_for(lambda: len(polls) >= seen + 3, 10), "the worker polls the watched run"
         assert s.ui.message.content.startswith("**Refused:** goal x=9.000"), s.ui.message.content
         shutil.rmtree(run)
-        assert wait_for(lambda: s.watching is None, 10)
-        assert s.ui.message.content == "Stopped watching **pending**: its run directory is gone."
+        gone = "Stopped watching **pending**: its run directory is gone."
+        assert wait_for(lambda: s.ui.message.content == gone, 10), s.ui.message.content
+        assert s.watching is None
     finally:
         s.close()
 
@@ -1065,6 +1077,11 @@ def test_a_typed_goal_in_the_air_moves_the_click_plane_and_a_reset_clears_old_ne
         s.enqueue(cmd.ClickGoal(np.array([1.35, 0.8, 2.0]), np.array([0.0, 0.0, -1.0])))
         s.wait_idle()
         np.testing.assert_allclose(s.sim.goal, [1.35, 0.8, 0.7], atol=1e-9)  # the click kept the height
+        s.ui.height.value = 0.3  # mid-drag the browser is already past the move queued below
+        s.enqueue(cmd.SetHeight(0.2))
+        s.wait_idle()
+        assert s.ui.height.value == 0.3, "a slider move is not written back to the slider"
+        assert s.sim.goal[2] == pytest.approx(s.placement.low[2] + 0.2)
         s.enqueue(cmd.SetGoal(np.array([9.0, 0.75, 0.7])))
         s.wait_idle()
         assert s.ui.message.content.startswith("**Refused:**")
@@ -1081,10 +1098,10 @@ def test_an_evaluation_stops_when_its_agents_change_and_a_stale_result_is_droppe
         s.enqueue(cmd.SetAgentB("push-objgrip-futureactual"))
         s.enqueue(cmd.Evaluate(1000))
         s.wait_idle()
-        assert s.evaluation.running and s.ui_b.eval_bar.visible
+        assert s.evaluation.open and s.ui_b.eval_bar.visible
         s.enqueue(cmd.SetAgentB("(none)"))
         s.wait_idle()
-        assert not s.evaluation.running and not s.ui_b.eval_bar.visible
+        assert not s.evaluation.open and not s.ui_b.eval_bar.visible
         assert s.ui_b.eval_md.content == "Evaluation stopped: agent B changed."
         s.enqueue(cmd.SetAgentB("push-objgrip-futureactual"))
         s.enqueue(cmd.Evaluate(3))  # not refused as "already running"
@@ -1096,6 +1113,11 @@ def test_an_evaluation_stops_when_its_agents_change_and_a_stale_result_is_droppe
         s.enqueue(cmd.EvaluationDone(s.evaluation.ticket - 1, "a", "b", {}, {}, 0))  # stopped meanwhile
         s.wait_idle()
         assert s.ui_b.eval_md.content == table
+        s.enqueue(cmd.SetAgentB("push-objgrip-futureactual"))
+        s.enqueue(cmd.Evaluate(1000))
+        s.enqueue(cmd.LoadEnv("push"))
+        s.wait_idle()
+        assert s.ui_b.eval_md.content == "Evaluation stopped: the env changed."
     finally:
         s.close()
 
@@ -1167,3 +1189,44 @@ def test_a_refusal_names_the_agent_as_the_lab_does_not_the_servers_directories(l
     assert nested.public(f"{lab.runs_dir.resolve()}/ckpt/a and {lab.runs_dir.resolve()}/b") == (
         "checkpoints/a and runs/b"
     )
+
+
+def test_a_broken_default_agent_is_refused_and_its_env_stays_loaded(tmp_path, tiny_checkpoints):
+    from agent.checkpoint import resolve_checkpoint
+
+    checkpoints = tmp_path / "checkpoints"
+    shutil.copytree(tiny_checkpoints, checkpoints)
+    weights = resolve_checkpoint(checkpoints / "push-objgrip-futureactual") / "weights.safetensors"
+    weights.write_bytes(weights.read_bytes()[:100])  # listed (meta.json reads), refused on loading
+    lab = Lab(port=free_port(), runs_dir=tmp_path / "runs", checkpoints_dir=checkpoints)
+    try:
+        s = session(lab)
+        try:
+            assert s.ui.message.content.startswith("**Refused:**") and "SHA-256" in s.ui.message.content
+            assert s.sim is not None and s.sim.env_name == "push" and s.policy is None
+            assert "push-objgrip-futureactual was refused" in s.ui.space_md.content
+            s.enqueue(cmd.RandomGoal())  # the env is there to act on
+            s.wait_idle()
+            assert s.ui.message.content == GOAL_HINT
+        finally:
+            s.close()
+    finally:
+        lab.stop()
+
+
+def test_an_evaluation_stopped_with_its_result_on_the_way_is_said_stopped(monkeypatch):
+    import app.compare
+    from app.compare import PairEvaluation
+
+    monkeypatch.setattr(app.compare, "evaluate_pair", lambda *a: ({"episodes": 1}, {"episodes": 1}))
+    bar = SimpleNamespace(visible=False, value=0.0)
+    evaluation, delivered = PairEvaluation(bar, __import__("threading").Event()), []
+    evaluation.start(None, None, 1, 0, done=lambda *r: delivered.append(r), failed=lambda *f: None)
+    evaluation.thread.join(10)
+    assert delivered and bar.visible  # finished, its result queued for the worker, not yet shown
+    ticket = delivered[0][0]
+    assert evaluation.cancel(), "a result on its way is an evaluation still open"
+    assert not bar.visible and not evaluation.finish(ticket)  # and the result is dropped
+    evaluation.start(None, None, 1, 0, done=lambda *r: delivered.append(r), failed=lambda *f: None)
+    evaluation.thread.join(10)
+    assert evaluation.finish(delivered[1][0]) and not bar.visible and not evaluation.cancel()
