@@ -582,9 +582,7 @@ class Session:
     def _watch(self, run: str | None) -> None:
         """Follow a job: when its checkpoint changed, load it as agent A and replay the goal."""
         if run is None:
-            self.watching, self.watched_stamp = None, None
-            self.jobs_panel.mark(None)
-            self.show_message("Stopped watching.")
+            self._stop_watching("Stopped watching.")
             return
         if run != self.watching:
             self.watching, self.watched_stamp = run, None
@@ -594,9 +592,7 @@ class Session:
             stamp = policy_stamp(path)
         except (CheckpointError, OSError, ValueError):
             if not (self.agents.runs_dir / run).is_dir():
-                self.watching, self.watched_stamp = None, None
-                self.jobs_panel.mark(None)
-                self.show_message(f"Stopped watching **{escape(run)}**: its run directory is gone.")
+                self._stop_watching(f"Stopped watching **{escape(run)}**: its run directory is gone.")
             elif self.watched_stamp != WAITING:  # said once: a refusal meanwhile stays in view
                 self.watched_stamp = WAITING
                 self.show_message(
@@ -619,6 +615,11 @@ class Session:
             f"Watching **{escape(run)}**: checkpoint at {escape(str(episodes))} episodes, replaying the goal"
         )
         self._play()
+
+    def _stop_watching(self, text: str) -> None:
+        self.watching, self.watched_stamp = None, None
+        self.jobs_panel.mark(None)
+        self.show_message(text)
 
     def _export(self) -> None:
         """The played rollout (and B's, when comparing) as files the browser downloads."""
