@@ -247,13 +247,13 @@ class JobManager:
     def _with_status(self, info: JobInfo) -> JobInfo:
         """Status from the files plus whether the recorded process still runs."""
         proc = self.procs.get(info.name)
+        alive = proc is not None and proc.poll() is None  # a child of this lab, still running
         if info.status.startswith("unreadable"):
             # Its files say nothing trustworthy, but a child of ours that still runs is running:
             # it counts toward the limit and can be cancelled.
-            alive = proc is not None and proc.poll() is None
             return _replace(info, "running", info.status) if alive else info
         recorded = info.progress.get("status")
-        if (proc is not None and proc.poll() is None) or (
+        if alive or (
             proc is None and recorded == rundir.RUNNING and rundir.owner_alive(info.progress, info.path)
         ):
             return _replace(info, "running")
