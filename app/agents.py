@@ -48,6 +48,10 @@ class Agents:
     """Trained agents the lab can play: `checkpoints/*`, `runs/*/checkpoint`, and a sweep's
     runs one level further down (`runs/<sweep>/<run>/checkpoint`, where `protoge sweep` puts them)."""
 
+    #: Seconds between a tab's looks for agents added or deleted on disk: runs come from this
+    #: lab's jobs, the CLI and other machines alike, and a job's end is not the only news.
+    rescan_every_s = 5.0
+
     def __init__(self, runs_dir: Path, checkpoints_dir: Path):
         self.runs_dir = Path(runs_dir)
         self.checkpoints_dir = Path(checkpoints_dir)

@@ -9,6 +9,7 @@ both on the same episodes (episode k is `reset(seed=seed + k)` for each).
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -97,6 +98,7 @@ class PairEvaluation:
         self.bar = bar
         self.closed = closed
         self.thread: threading.Thread | None = None
+        self._earlier: list[threading.Thread] = []  # stopped ones, still ending their episode
         # The current evaluation's number: `done` and `failed` hand it back, and news under
         # another (one stopped after it finished, its command still queued) is stale.
         self.ticket = 0
@@ -141,8 +143,18 @@ class PairEvaluation:
                 return
             done(ticket, ra, rb)
 
+        self._earlier = [t for t in (*self._earlier, self.thread) if t is not None and t.is_alive()]
         self.thread = threading.Thread(target=run, name="evaluate-pair", daemon=True)
         self.thread.start()
+
+    def join(self, timeout: float) -> None:
+        """Wait for the thread to see its tab closed (at its next episode). One left inside
+        MuJoCo or torch as the interpreter exits is stopped mid-call, and the C++ runtime
+        then aborts the whole process ("terminate called without an active exception")."""
+        deadline = time.monotonic() + timeout
+        for thread in (*self._earlier, self.thread):
+            if thread is not None:
+                thread.join(max(0.0, deadline - time.monotonic()))
 
     def cancel(self) -> bool:
         """Stop the open evaluation (its agents are no longer the tab's), running or with its

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import threading
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -160,7 +161,9 @@ class JobsPanel:
             for n, m in self.agents.list().items()
             if m.get("env") == "push" and m.get("goal_space") == self.goal.value
         ]
-        self.source.options = fitting or ["(none)"]
+        options = fitting or ["(none)"]
+        if tuple(options) != tuple(self.source.options):  # (an assignment is a message to the browser)
+            self.source.options = options
 
     def spec(self) -> JobSpec:
         """The job the widgets describe; ValueError names the first bad value."""
@@ -300,9 +303,13 @@ class JobsPanel:
             self.curve.visible = True
 
     def _refresh_loop(self) -> None:
+        scanned = time.monotonic()
         while not self.closed.wait(1.0):
             try:
                 self.refresh()
+                if time.monotonic() - scanned >= self.agents.rescan_every_s:
+                    scanned = time.monotonic()
+                    self._refresh_sources()
             except Exception:
                 if self.closed.is_set():
                     return

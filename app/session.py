@@ -19,7 +19,7 @@ import numpy as np
 import viser
 
 from agent.checkpoint import CheckpointError
-from agent.goals import coarse_space_name
+from agent.goals import ENVS, coarse_space_name
 from agent.policy import Policy, load_policy
 from agent.runstate import policy_stamp
 from app import commands as cmd
@@ -64,6 +64,8 @@ NEEDS_ENV = (
     cmd.Evaluate,
 )
 NO_ENV = "no env is loaded (a failed switch leaves none): choose one in the Env menu"
+#: The Env menu's entry while no env is loaded, so that any env, the failed one too, is a new pick.
+NO_ENV_OPTION = "(none)"
 #: The Protoge dims the goal line prints (OBJGRIP's 6 whole; ALL's first 6, then a note).
 GOAL_DIMS_SHOWN = 6
 
@@ -103,6 +105,7 @@ class Session:
         self.watching: str | None = None  # a running job's run name
         self.watched_stamp: int | None = None  # its checkpoint's meta.json mtime, last loaded
         self.watch_checked = 0.0
+        self.agents_checked = time.perf_counter()
         self._camera_lock = threading.Lock()
         self._camera: tuple[np.ndarray, np.ndarray] | None = None  # the latest view, for the headlight
         self.last_evaluation: tuple[dict, dict] | None = None
@@ -195,6 +198,9 @@ class Session:
             if self.watching is not None and now - self.watch_checked >= WATCH_EVERY_S:
                 self.watch_checked = now
                 self._run(cmd.Watch(self.watching), queued=False)
+            if now - self.agents_checked >= self.agents.rescan_every_s:
+                self.agents_checked = now
+                self._poll_agents()
             last = now
         # The worker owns the simulator: it closes it, never another thread mid-rollout.
         if self.sim is not None:
@@ -295,6 +301,8 @@ class Session:
         # The old env's agent goes first, so the start state is set with no agent and the
         # value map (when shown) is drawn once, for the new agent, not once per step here.
         self.policy, self.agent_name = None, None
+        if NO_ENV_OPTION in self.ui.env_dd.options:
+            self.ui.env_dd.options = list(ENVS)
         self.ui.env_dd.value = c.env  # the server's own assignment: not a user event
         parts = self.sim.coarse.parts
         self.ui.part_dd.options = [part_label(p.name) for p in parts]
@@ -317,6 +325,8 @@ class Session:
         self._set_agent_b("(none)")  # (a switch can fail before it got to B)
         self.ui.agent_dd.options = ["(none)"]  # the old env's agents cannot act here either
         self.ui_b.agent_b_dd.options = ["(none)"]
+        self.ui.env_dd.options = [NO_ENV_OPTION, *ENVS]
+        self.ui.env_dd.value = NO_ENV_OPTION
         self.markers.hide_goal()
         self.region.clear()
         self._show_no_agent(f"none loaded (the env {escape(env)} did not load: see the message line).")
@@ -335,16 +345,35 @@ class Session:
         if card is not None and len(card.episodes):
             self.ui.card_curve.data = (card.episodes, card.success, card.low, card.high)
 
+    def _poll_agents(self) -> None:
+        """The timed refresh only logs a failure: shown every few seconds on the message line,
+        it would hide every refusal."""
+        try:
+            if not self.closed.is_set():
+                self._refresh_agents()
+        except Exception:
+            log.warning("looking for new or deleted agents failed", exc_info=True)
+
     def _refresh_agents(self) -> None:
-        if self.sim is not None:
-            names = self.agents.names(self.sim.env_name)
-            if names and set(names) != set(self.ui.agent_dd.options):
-                current, current_b = self.ui.agent_dd.value, self.ui_b.agent_b_dd.value
-                self.ui.agent_dd.options = names
-                self.ui_b.agent_b_dd.options = ["(none)", *names]
-                if current in names:
-                    self.ui.agent_dd.value = current
-                self.ui_b.agent_b_dd.value = current_b if current_b in names else "(none)"
+        """The Agent menus follow the disk: a finished job's agent appears, a deleted run goes.
+        An agent on screen stays listed while it is loaded (its weights are in memory), so a
+        menu never names an agent other than the one playing."""
+        if self.sim is None:
+            return
+        names = self.agents.names(self.sim.env_name)
+
+        def listing(loaded: str | None) -> list[str]:
+            return [*names, loaded] if loaded is not None and loaded not in names else names
+
+        options, options_b = listing(self.agent_name) or ["(none)"], ["(none)", *listing(self.name_b)]
+        if (tuple(options), tuple(options_b)) == (self.ui.agent_dd.options, self.ui_b.agent_b_dd.options):
+            return
+        current, current_b = self.ui.agent_dd.value, self.ui_b.agent_b_dd.value
+        self.ui.agent_dd.options = options
+        self.ui_b.agent_b_dd.options = options_b
+        if current in options:
+            self.ui.agent_dd.value = current
+        self.ui_b.agent_b_dd.value = current_b if current_b in options_b else "(none)"
 
     def _load_agent(self, name: str) -> None:
         if name == self.agent_name and self.policy is not None:
@@ -770,3 +799,4 @@ class Session:
         self.jobs_panel.close()
         if self.worker.is_alive():
             self.worker.join(timeout=30)  # it closes the simulator as it exits
+        self.evaluation.join(timeout=30)

@@ -202,6 +202,8 @@ def typed_goal(value: Any) -> np.ndarray:
 
 
 def env_name(value: Any) -> str:
+    if value == "(none)":  # the Env menu's entry while a failed switch left no env
+        raise ValueError("no env is loaded: pick one in the Env menu")
     if value not in ENVS:
         raise ValueError(f"unknown env {value!r}; valid envs: {', '.join(ENVS)}")
     return str(value)

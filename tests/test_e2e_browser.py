@@ -122,12 +122,21 @@ def test_an_exported_rollout_plays_in_chromium_with_no_server(tmp_path):
         page = ctx.new_page()
         page.goto(page_file.as_uri())
         page.wait_for_selector("canvas", timeout=60_000)
-        shots = []
-        for k, wait_ms in enumerate((2500, 700)):
-            page.wait_for_timeout(wait_ms)
+        view = (slice(80, 720), slice(80, 1200))
+
+        def shot(k: int) -> np.ndarray:
             page.screenshot(path=str(tmp_path / f"play{k}.png"))
-            shots.append(np.asarray(Image.open(tmp_path / f"play{k}.png").convert("L"), dtype=np.float64))
-    view = (slice(80, 720), slice(80, 1200))
-    assert shots[0][view].std() > 20, "the recording's scene did not render"
-    moved = np.abs(shots[1][view] - shots[0][view]) > 30
-    assert moved.sum() > 200, "the recording does not move"
+            return np.asarray(Image.open(tmp_path / f"play{k}.png").convert("L"), dtype=np.float64)[view]
+
+        page.wait_for_timeout(2500)
+        first = shot(0)
+        assert first.std() > 20, "the recording's scene did not render"
+        # The recording loops, so some later frame differs; a starved browser may take a few
+        # looks to draw one (a single look 0.7 s later failed once under full load).
+        moved = 0
+        for k in range(1, 15):
+            page.wait_for_timeout(700)
+            moved = int((np.abs(shot(k) - first) > 30).sum())
+            if moved > 200:
+                break
+    assert moved > 200, f"the recording does not move ({moved} pixels changed in 10 s)"

@@ -3,6 +3,7 @@
 import json
 import re
 import shutil
+import threading
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -809,6 +810,9 @@ def test_an_env_switch_that_fails_partway_leaves_no_env_and_later_refusals_keep_
         assert list(s.ui.agent_dd.options) == ["(none)"], "the old env's agents are not offered"
         assert list(s.ui_b.agent_b_dd.options) == ["(none)"] and s.compare is None
         assert not s.markers.goal.visible and not s.markers.ghost.visible and s.region._handles == []
+        # The Env menu names no env, so picking the one that failed is a new pick, not a no-op.
+        assert s.ui.env_dd.value == app.session.NO_ENV_OPTION
+        assert list(s.ui.env_dd.options) == [app.session.NO_ENV_OPTION, *ENVS]
         monkeypatch.setattr(app.session.Placement, "of", real)
         for command in (
             cmd.Play(),
@@ -824,6 +828,7 @@ def test_an_env_switch_that_fails_partway_leaves_no_env_and_later_refusals_keep_
         s.enqueue(cmd.Play())
         s.wait_idle()
         assert s.sim.env_name == "push" and s.agent_name == "push-objgrip-futureactual"
+        assert s.ui.env_dd.value == "push" and list(s.ui.env_dd.options) == list(ENVS)
         assert s.rollout is not None and "OBJGRIP-fa" in s.ui.card_md.content
 
         def no_card(*_):
@@ -841,6 +846,45 @@ def test_an_env_switch_that_fails_partway_leaves_no_env_and_later_refusals_keep_
         s.enqueue(cmd.LoadAgent("runs/b"))
         s.wait_idle()
         assert s.ui.message.content.startswith("**Error:** RuntimeError: card broke"), s.ui.message.content
+    finally:
+        s.close()
+
+
+def test_agent_menus_follow_runs_added_and_deleted_on_disk_and_keep_the_agents_playing(lab, monkeypatch):
+    monkeypatch.setattr(lab.agents, "rescan_every_s", 0.05)
+    shipped = lab.agents.checkpoints_dir / "push-objgrip-futureactual"
+    for run in ("a", "b"):
+        shutil.copytree(shipped, lab.runs_dir / run / "checkpoint")
+    s = session(lab)
+    try:
+        assert wait_for(lambda: "runs/a" in s.ui.agent_dd.options, timeout=10), (
+            "no job finished: found anyway"
+        )
+        assert "runs/b" in s.ui_b.agent_b_dd.options
+        s.enqueue(cmd.LoadAgent("runs/a"))
+        s.enqueue(cmd.SetAgentB("runs/b"))
+        s.wait_idle()
+        assert s.agent_name == "runs/a" and s.name_b == "runs/b"
+        s.jobs_panel.kind.value = "transfer"  # (the server's assignment: the handler is called here)
+        s.jobs_panel._kind_changed()
+        sources = ["push-objgrip-futureactual", "runs/a", "runs/b"]
+        assert list(s.jobs_panel.source.options) == sources
+        shutil.copytree(shipped, lab.runs_dir / "c" / "checkpoint")
+        shutil.rmtree(lab.runs_dir / "a")
+        shutil.rmtree(lab.runs_dir / "b")
+        assert wait_for(lambda: "runs/c" in s.ui.agent_dd.options, timeout=10)
+        # The two playing agents' weights are in memory: each stays in its own menu, shown.
+        assert list(s.ui.agent_dd.options) == ["push-objgrip-futureactual", "runs/c", "runs/a"]
+        assert list(s.ui_b.agent_b_dd.options) == ["(none)", "push-objgrip-futureactual", "runs/c", "runs/b"]
+        assert (s.ui.agent_dd.value, s.ui_b.agent_b_dd.value) == ("runs/a", "runs/b")
+        sources = ["push-objgrip-futureactual", "runs/c"]  # a transfer reads the files: gone is gone
+        assert wait_for(lambda: list(s.jobs_panel.source.options) == sources, timeout=10)
+        s.enqueue(cmd.LoadAgent("runs/c"))
+        s.enqueue(cmd.SetAgentB("(none)"))
+        s.wait_idle()
+        assert wait_for(lambda: "runs/a" not in s.ui.agent_dd.options, timeout=10), "gone once not playing"
+        assert wait_for(lambda: "runs/b" not in s.ui_b.agent_b_dd.options, timeout=10)
+        assert s.ui.agent_dd.value == "runs/c" and s.agent_name == "runs/c"
     finally:
         s.close()
 
@@ -1120,6 +1164,9 @@ def test_an_evaluation_stops_when_its_agents_change_and_a_stale_result_is_droppe
         assert s.ui_b.eval_md.content == "Evaluation stopped: the env changed."
     finally:
         s.close()
+    # Closing waits for every evaluation it stopped: a thread left inside MuJoCo when the
+    # interpreter exits crashes the process after the last test passed.
+    assert not [t for t in threading.enumerate() if t.name == "evaluate-pair"]
 
 
 def test_a_live_job_whose_files_are_deleted_or_broken_still_counts_and_can_be_cancelled(lab):
@@ -1220,7 +1267,7 @@ def test_an_evaluation_stopped_with_its_result_on_the_way_is_said_stopped(monkey
 
     monkeypatch.setattr(app.compare, "evaluate_pair", lambda *a: ({"episodes": 1}, {"episodes": 1}))
     bar = SimpleNamespace(visible=False, value=0.0)
-    evaluation, delivered = PairEvaluation(bar, __import__("threading").Event()), []
+    evaluation, delivered = PairEvaluation(bar, threading.Event()), []
     evaluation.start(None, None, 1, 0, done=lambda *r: delivered.append(r), failed=lambda *f: None)
     evaluation.thread.join(10)
     assert delivered and bar.visible  # finished, its result queued for the worker, not yet shown
