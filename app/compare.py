@@ -148,7 +148,7 @@ class PairEvaluation:
         self.thread.start()
 
     def join(self, timeout: float) -> None:
-        """Wait for the thread to see its tab closed (at its next episode). One left inside
+        """Wait for the thread to see its tab closed (after its batch of episodes). One left inside
         MuJoCo or torch as the interpreter exits is stopped mid-call, and the C++ runtime
         then aborts the whole process ("terminate called without an active exception")."""
         deadline = time.monotonic() + timeout

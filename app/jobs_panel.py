@@ -84,6 +84,7 @@ class JobsPanel:
         self.can_run_jobs = can_run_jobs
         self.on_watch = on_watch
         self._marks_lock = threading.Lock()
+        self._sources_lock = threading.Lock()
         self._mark: tuple[str, float] | None = None  # (job, episodes of the checkpoint shown)
         self._done: set[str] = set()
         self._last_key: object = None
@@ -156,14 +157,15 @@ class JobsPanel:
         """Transfer sources: Push agents of the job's goal space, the only ones whose weights fit."""
         if self.kind.value != "transfer":
             return
-        fitting = [
-            n
-            for n, m in self.agents.list().items()
-            if m.get("env") == "push" and m.get("goal_space") == self.goal.value
-        ]
-        options = fitting or ["(none)"]
-        if tuple(options) != tuple(self.source.options):  # (an assignment is a message to the browser)
-            self.source.options = options
+        with self._sources_lock:  # the refresh thread and a goal change: the later goal's list wins
+            fitting = [
+                n
+                for n, m in self.agents.list().items()
+                if m.get("env") == "push" and m.get("goal_space") == self.goal.value
+            ]
+            options = fitting or ["(none)"]
+            if tuple(options) != tuple(self.source.options):  # (an assignment is a message to the browser)
+                self.source.options = options
 
     def spec(self) -> JobSpec:
         """The job the widgets describe; ValueError names the first bad value."""

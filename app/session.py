@@ -36,7 +36,7 @@ from app.playback import FPS, Playback
 from app.recording import Recorded, record
 from app.scene_cache import SceneCache
 from app.simulator import GoalError, Rollout, Simulator
-from app.tab_widgets import GOAL_HINT, VALUE_HELP, CompareWidgets, InspectWidgets
+from app.tab_widgets import GOAL_HINT, NO_ENV_OPTION, VALUE_HELP, CompareWidgets, InspectWidgets
 from app.widgets import finite_number
 from scenes.markers import GoalMarkers, GoalRegion
 from scenes.viser_scene import MujocoScene
@@ -64,10 +64,12 @@ NEEDS_ENV = (
     cmd.Evaluate,
 )
 NO_ENV = "no env is loaded (a failed switch leaves none): choose one in the Env menu"
-#: The Env menu's entry while no env is loaded, so that any env, the failed one too, is a new pick.
-NO_ENV_OPTION = "(none)"
 #: The Protoge dims the goal line prints (OBJGRIP's 6 whole; ALL's first 6, then a note).
 GOAL_DIMS_SHOWN = 6
+
+
+class TabClosed(Exception):
+    """Raised into a long command (the success map) when its tab closes: it stops at once."""
 
 
 class Session:
@@ -106,6 +108,7 @@ class Session:
         self.watched_stamp: int | None = None  # its checkpoint's meta.json mtime, last loaded
         self.watch_checked = 0.0
         self.agents_checked = time.perf_counter()
+        self.agents_failing = False  # the timed look at the disk failed last time (logged once)
         self._camera_lock = threading.Lock()
         self._camera: tuple[np.ndarray, np.ndarray] | None = None  # the latest view, for the headlight
         self.last_evaluation: tuple[dict, dict] | None = None
@@ -308,12 +311,9 @@ class Session:
         self.ui.part_dd.options = [part_label(p.name) for p in parts]
         self.ui.part_dd.visible = len(parts) > 1
         self._place(self.sim.coarse.lead.name)
+        self._refresh_agents()  # the new env's agents, none loaded yet
         names = self.agents.names(c.env)
-        self.ui.agent_dd.options = names or ["(none)"]
-        self.ui_b.agent_b_dd.options = ["(none)", *names]
-        self.ui_b.agent_b_dd.value = "(none)"
         chosen = c.agent if c.agent in names else (self.agents.default_agent(c.env) or "(none)")
-        self.ui.agent_dd.value = chosen
         self._reset(self.start_seed, force=True)
         return chosen
 
@@ -346,34 +346,36 @@ class Session:
             self.ui.card_curve.data = (card.episodes, card.success, card.low, card.high)
 
     def _poll_agents(self) -> None:
-        """The timed refresh only logs a failure: shown every few seconds on the message line,
-        it would hide every refusal."""
+        """The timed refresh only logs a failure, once until it works again: shown every few
+        seconds on the message line, it would hide every refusal."""
         try:
             if not self.closed.is_set():
                 self._refresh_agents()
+            self.agents_failing = False
         except Exception:
-            log.warning("looking for new or deleted agents failed", exc_info=True)
+            if not self.agents_failing:
+                log.warning("looking for new or deleted agents failed", exc_info=True)
+            self.agents_failing = True
 
     def _refresh_agents(self) -> None:
-        """The Agent menus follow the disk: a finished job's agent appears, a deleted run goes.
-        An agent on screen stays listed while it is loaded (its weights are in memory), so a
-        menu never names an agent other than the one playing."""
+        """Both Agent menus show the disk and what plays, after every load and every few
+        seconds (runs come from the CLI and other labs too, not only from this tab's jobs).
+        A playing agent stays listed while it plays (its weights are in memory, its files may
+        be gone); with no agent A, "(none)" comes first and is shown, so picking any agent is
+        a change the browser reports, and a menu never names an agent that is not loaded."""
         if self.sim is None:
             return
         names = self.agents.names(self.sim.env_name)
 
-        def listing(loaded: str | None) -> list[str]:
-            return [*names, loaded] if loaded is not None and loaded not in names else names
+        def menu(dd: Any, loaded: str | None, head: list[str]) -> None:
+            options = [*head, *names, *([loaded] if loaded is not None and loaded not in names else [])]
+            if tuple(options) != tuple(dd.options):
+                dd.options = options
+            if dd.value != (loaded or "(none)"):
+                dd.value = loaded or "(none)"
 
-        options, options_b = listing(self.agent_name) or ["(none)"], ["(none)", *listing(self.name_b)]
-        if (tuple(options), tuple(options_b)) == (self.ui.agent_dd.options, self.ui_b.agent_b_dd.options):
-            return
-        current, current_b = self.ui.agent_dd.value, self.ui_b.agent_b_dd.value
-        self.ui.agent_dd.options = options
-        self.ui_b.agent_b_dd.options = options_b
-        if current in options:
-            self.ui.agent_dd.value = current
-        self.ui_b.agent_b_dd.value = current_b if current_b in options_b else "(none)"
+        menu(self.ui.agent_dd, self.agent_name, [] if self.agent_name else ["(none)"])
+        menu(self.ui_b.agent_b_dd, self.name_b, ["(none)"])
 
     def _load_agent(self, name: str) -> None:
         if name == self.agent_name and self.policy is not None:
@@ -398,7 +400,7 @@ class Session:
             )
             raise
         self.policy, self.agent_name = policy, name
-        self.ui.agent_dd.value = name
+        self._refresh_agents()
         space = policy.space
         label = space.label() + ("" if space.name != coarse_space_name(space.env) else " (native)")
         self.ui.space_md.content = (
@@ -409,6 +411,7 @@ class Session:
 
     def _show_no_agent(self, why: str) -> None:
         self.policy, self.agent_name = None, None
+        self._refresh_agents()
         self.ui.space_md.content = f"Goal space: {why}"
         self._show_card(None)
         self._show_agent()
@@ -636,7 +639,6 @@ class Session:
         if self.sim is None or policy.env != self.sim.env_name:
             self._load_env(cmd.LoadEnv(policy.env, None))
         self.agent_name = None  # a new checkpoint under the same name: load it again
-        self._refresh_agents()
         self._load_agent(name)
         episodes = policy.meta.get("episodes")
         self.jobs_panel.mark(run, episodes if isinstance(episodes, int | float) else None)
@@ -691,9 +693,14 @@ class Session:
             self.sim,
             self._layer_height(),
             self.start_seed,
-            progress=lambda f: setattr(self.ui.success_bar, "value", 100.0 * f),
+            progress=self._success_progress,
         )
         self._set_poses(self.sim.start_poses())  # the rollouts moved the bodies' data, not the view
+
+    def _success_progress(self, fraction: float) -> None:
+        if self.closed.is_set():  # stop between rollouts: `close` waits for this worker
+            raise TabClosed
+        self.ui.success_bar.value = 100.0 * fraction
 
     def _show_value_map(self, c: cmd.ShowValueMap) -> None:
         self.value_shown = c.show
@@ -739,7 +746,7 @@ class Session:
             self._quietly(lambda: self._stop_comparing(compared))  # not half a comparison
             raise
         self.policy_b, self.name_b = policy, name
-        self.ui_b.agent_b_dd.value = name
+        self._refresh_agents()
         self.compare = CompareView(
             self.client.scene, self.scenes.get(self.sim.env_name), str(self.agent_name), name
         )
@@ -800,3 +807,5 @@ class Session:
         if self.worker.is_alive():
             self.worker.join(timeout=30)  # it closes the simulator as it exits
         self.evaluation.join(timeout=30)
+        if self.worker.is_alive():
+            log.warning("tab %s: its worker is still busy 30 s after the tab closed", self.client.client_id)

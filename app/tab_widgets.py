@@ -28,6 +28,8 @@ MAX_SEED = 2**31 - 1
 GOAL_LIMIT = 100.0  # metres: anything beyond is a typing error, refused before the range check
 MAX_EVAL_EPISODES = 1000
 GOAL_HINT = "Click on the table to set a goal."
+#: The Env menu's entry while no env is loaded, so that any env, the failed one too, is a new pick.
+NO_ENV_OPTION = "(none)"
 VALUE_HELP = (
     "For the current start state, the agent's value of each goal in the red range: "
     "V(s0, g) = Q(s0, pi(s0, protoge(g)), protoge(g)). Click the map to set a goal."
@@ -134,7 +136,11 @@ class InspectWidgets:
         return tab
 
     def _wire(self, user: User, enqueue: Enqueue) -> None:
-        on_user_update(self.env_dd, lambda v: user(lambda: cmd.LoadEnv(env_name(v))))
+        # "(none)" is the server's word for a failed switch; picked (while a switch is on its
+        # way), it asks for nothing.
+        on_user_update(
+            self.env_dd, lambda v: None if v == NO_ENV_OPTION else user(lambda: cmd.LoadEnv(env_name(v)))
+        )
         on_user_update(self.agent_dd, lambda v: user(lambda: cmd.LoadAgent(str(v))))
         on_user_update(
             self.seed_num, lambda v: user(lambda: cmd.Reset(whole_number(v, "Start seed", 0, MAX_SEED)))
@@ -202,8 +208,6 @@ def typed_goal(value: Any) -> np.ndarray:
 
 
 def env_name(value: Any) -> str:
-    if value == "(none)":  # the Env menu's entry while a failed switch left no env
-        raise ValueError("no env is loaded: pick one in the Env menu")
     if value not in ENVS:
         raise ValueError(f"unknown env {value!r}; valid envs: {', '.join(ENVS)}")
     return str(value)

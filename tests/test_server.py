@@ -850,41 +850,57 @@ def test_an_env_switch_that_fails_partway_leaves_no_env_and_later_refusals_keep_
         s.close()
 
 
-def test_agent_menus_follow_runs_added_and_deleted_on_disk_and_keep_the_agents_playing(lab, monkeypatch):
+def test_agent_menus_follow_runs_added_and_deleted_on_disk_and_keep_the_agents_playing(
+    lab, monkeypatch, caplog
+):
     monkeypatch.setattr(lab.agents, "rescan_every_s", 0.05)
     shipped = lab.agents.checkpoints_dir / "push-objgrip-futureactual"
-    for run in ("a", "b"):
-        shutil.copytree(shipped, lab.runs_dir / run / "checkpoint")
     s = session(lab)
     try:
-        assert wait_for(lambda: "runs/a" in s.ui.agent_dd.options, timeout=10), (
-            "no job finished: found anyway"
-        )
-        assert "runs/b" in s.ui_b.agent_b_dd.options
+        a_menu, b_menu = s.ui.agent_dd, s.ui_b.agent_b_dd
+
+        def menus() -> tuple:
+            return list(a_menu.options), a_menu.value, list(b_menu.options), b_menu.value
+
+        for run in ("a", "b"):  # runs from outside the lab (the CLI): no job of this tab ends
+            shutil.copytree(shipped, lab.runs_dir / run / "checkpoint")
+        listed = ["push-objgrip-futureactual", "runs/a", "runs/b"]
+        playing = "push-objgrip-futureactual"
+        assert wait_for(lambda: menus() == (listed, playing, ["(none)", *listed], "(none)"), 10), menus()
         s.enqueue(cmd.LoadAgent("runs/a"))
         s.enqueue(cmd.SetAgentB("runs/b"))
         s.wait_idle()
         assert s.agent_name == "runs/a" and s.name_b == "runs/b"
         s.jobs_panel.kind.value = "transfer"  # (the server's assignment: the handler is called here)
         s.jobs_panel._kind_changed()
-        sources = ["push-objgrip-futureactual", "runs/a", "runs/b"]
-        assert list(s.jobs_panel.source.options) == sources
+        assert list(s.jobs_panel.source.options) == listed
         shutil.copytree(shipped, lab.runs_dir / "c" / "checkpoint")
         shutil.rmtree(lab.runs_dir / "a")
         shutil.rmtree(lab.runs_dir / "b")
-        assert wait_for(lambda: "runs/c" in s.ui.agent_dd.options, timeout=10)
         # The two playing agents' weights are in memory: each stays in its own menu, shown.
-        assert list(s.ui.agent_dd.options) == ["push-objgrip-futureactual", "runs/c", "runs/a"]
-        assert list(s.ui_b.agent_b_dd.options) == ["(none)", "push-objgrip-futureactual", "runs/c", "runs/b"]
-        assert (s.ui.agent_dd.value, s.ui_b.agent_b_dd.value) == ("runs/a", "runs/b")
-        sources = ["push-objgrip-futureactual", "runs/c"]  # a transfer reads the files: gone is gone
-        assert wait_for(lambda: list(s.jobs_panel.source.options) == sources, timeout=10)
-        s.enqueue(cmd.LoadAgent("runs/c"))
+        on_disk = ["push-objgrip-futureactual", "runs/c"]
+        want = ([*on_disk, "runs/a"], "runs/a", ["(none)", *on_disk, "runs/b"], "runs/b")
+        assert wait_for(lambda: menus() == want, 10), menus()
+        # A transfer reads the source's files: gone is gone.
+        assert wait_for(lambda: list(s.jobs_panel.source.options) == on_disk, 10)
         s.enqueue(cmd.SetAgentB("(none)"))
+        s.enqueue(cmd.LoadAgent("(none)"))
         s.wait_idle()
-        assert wait_for(lambda: "runs/a" not in s.ui.agent_dd.options, timeout=10), "gone once not playing"
-        assert wait_for(lambda: "runs/b" not in s.ui_b.agent_b_dd.options, timeout=10)
-        assert s.ui.agent_dd.value == "runs/c" and s.agent_name == "runs/c"
+        # No agent A: "(none)" leads and is shown, so picking runs/c is a change the browser reports.
+        assert menus() == (["(none)", *on_disk], "(none)", ["(none)", *on_disk], "(none)")
+        s.enqueue(cmd.LoadAgent("runs/c"))
+        s.wait_idle()
+        assert menus() == (on_disk, "runs/c", ["(none)", *on_disk], "(none)") and s.agent_name == "runs/c"
+
+        def unreadable(env):
+            raise PermissionError("runs/ is not readable")
+
+        s.show_message("news")  # the timed look that fails says so in the log, once, never here
+        monkeypatch.setattr(lab.agents, "names", unreadable)
+        with caplog.at_level("WARNING", logger="protoge.lab"):
+            time.sleep(0.5)
+        assert s.ui.message.content == "news"
+        assert [r.message for r in caplog.records].count("looking for new or deleted agents failed") == 1
     finally:
         s.close()
 
