@@ -87,6 +87,7 @@ class Lab:
         self.sessions: dict[int, Session] = {}
         # viser may run a tab's disconnect before its connect has finished: remember it.
         self._gone: set[int] = set()
+        self._stopped = False  # a tab still being built when the lab stops closes itself
         self._lock = threading.Lock()
         with guarded_viser(self.access):
             self.server = viser.ViserServer(host=host, port=port, label="ProtoGE Lab", verbose=False)
@@ -112,11 +113,11 @@ class Lab:
     def _connect(self, client: viser.ClientHandle) -> None:
         session = self.new_session(client)
         with self._lock:
-            gone = client.client_id in self._gone
+            gone = client.client_id in self._gone or self._stopped
             self._gone.discard(client.client_id)
             if not gone:
                 self.sessions[client.client_id] = session
-        if gone:  # the tab closed while its session was being built
+        if gone:  # the tab closed (or the lab stopped) while its session was being built
             session.close()
 
     def _disconnect(self, client: viser.ClientHandle) -> None:
@@ -129,6 +130,7 @@ class Lab:
 
     def stop(self) -> None:
         with self._lock:
+            self._stopped = True
             sessions = list(self.sessions.values())
             self.sessions.clear()
         for s in sessions:

@@ -1293,3 +1293,19 @@ def test_an_evaluation_stopped_with_its_result_on_the_way_is_said_stopped(monkey
     evaluation.start(None, None, 1, 0, done=lambda *r: delivered.append(r), failed=lambda *f: None)
     evaluation.thread.join(10)
     assert evaluation.finish(delivered[1][0]) and not bar.visible and not evaluation.cancel()
+
+
+@pytest.mark.filterwarnings("ignore:Queued a:UserWarning")  # (its scene goes to a stopped server)
+def test_a_tab_still_being_built_when_the_lab_stops_closes_itself(tmp_path, tiny_checkpoints):
+    lab = Lab(port=free_port(), runs_dir=tmp_path / "runs", checkpoints_dir=tiny_checkpoints)
+    built = []
+
+    def build_then_stop(client):
+        built.append(Session(client, lab.scenes, lab.agents, lab.jobs, lab.help_text))
+        lab.stop()  # between the tab's build and its registration
+        return built[-1]
+
+    lab.new_session = build_then_stop
+    lab._connect(HeadlessClient(lab.server))
+    assert built and built[0].closed.is_set() and not built[0].worker.is_alive()
+    assert lab.sessions == {}, "nothing is left for a stopped lab to close"
