@@ -311,8 +311,7 @@ class Session:
         self.ui.part_dd.options = [part_label(p.name) for p in parts]
         self.ui.part_dd.visible = len(parts) > 1
         self._place(self.sim.coarse.lead.name)
-        self._refresh_agents()  # the new env's agents, none loaded yet
-        names = self.agents.names(c.env)
+        names = self._refresh_agents()  # the new env's agents, none loaded yet
         chosen = c.agent if c.agent in names else (self.agents.default_agent(c.env) or "(none)")
         self._reset(self.start_seed, force=True)
         return chosen
@@ -323,8 +322,6 @@ class Session:
             self.sim = None
         self.placement = None
         self._set_agent_b("(none)")  # (a switch can fail before it got to B)
-        self.ui.agent_dd.options = ["(none)"]  # the old env's agents cannot act here either
-        self.ui_b.agent_b_dd.options = ["(none)"]
         self.ui.env_dd.options = [NO_ENV_OPTION, *ENVS]
         self.ui.env_dd.value = NO_ENV_OPTION
         self.markers.hide_goal()
@@ -357,15 +354,14 @@ class Session:
                 log.warning("looking for new or deleted agents failed", exc_info=True)
             self.agents_failing = True
 
-    def _refresh_agents(self) -> None:
+    def _refresh_agents(self) -> list[str]:
         """Both Agent menus show the disk and what plays, after every load and every few
         seconds (runs come from the CLI and other labs too, not only from this tab's jobs).
         A playing agent stays listed while it plays (its weights are in memory, its files may
         be gone); with no agent A, "(none)" comes first and is shown, so picking any agent is
-        a change the browser reports, and a menu never names an agent that is not loaded."""
-        if self.sim is None:
-            return
-        names = self.agents.names(self.sim.env_name)
+        a change the browser reports, and a menu never names an agent that is not loaded.
+        With no env, no agent can act: both menus hold "(none)" alone. Returns the env's agents."""
+        names = [] if self.sim is None else self.agents.names(self.sim.env_name)
 
         def menu(dd: Any, loaded: str | None, head: list[str]) -> None:
             options = [*head, *names, *([loaded] if loaded is not None and loaded not in names else [])]
@@ -376,6 +372,7 @@ class Session:
 
         menu(self.ui.agent_dd, self.agent_name, [] if self.agent_name else ["(none)"])
         menu(self.ui_b.agent_b_dd, self.name_b, ["(none)"])
+        return names
 
     def _load_agent(self, name: str) -> None:
         if name == self.agent_name and self.policy is not None:
