@@ -119,12 +119,6 @@ def read_policy(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any], Path
     return tensors, meta, directory
 
 
-def read_policy_meta(path: Path) -> tuple[dict[str, Any], Path]:
-    """(meta, directory) of a checkpoint without reading its weights: for listings and checks."""
-    directory = ckpt.resolve_checkpoint(Path(path))
-    return ckpt.read_meta(directory), directory
-
-
 def policy_stamp(path: Path) -> int:
     """Changes whenever a new checkpoint is written (its meta file's mtime, ns): what a watcher polls."""
     return (ckpt.resolve_checkpoint(Path(path)) / ckpt.META).stat().st_mtime_ns

@@ -7,13 +7,20 @@ skipped (or, in `runs/`, searched once more as a sweep's output), and nothing he
 
 from __future__ import annotations
 
+import os
+import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from agent import rundir
-from agent.checkpoint import META, CheckpointError
-from agent.runstate import read_policy_meta
+from agent.checkpoint import META, CheckpointError, read_meta, resolve_checkpoint
 
 DEFAULT_AGENT = "push-objgrip-futureactual"
+#: A meta file changed this recently is read again at the next look, not cached: file times
+#: are coarse (a kernel tick), so an edit in place within the same tick as the last read
+#: would keep the same stat key (git's "racy clean" problem, solved the same way).
+RACY_NS = 2_000_000_000
 #: Goal spaces an env's first agent is picked from, the paper's choice first.
 PREFERRED_SPACES = ("objgrip", "obj-0.03", "grip", "all", "obj")
 
@@ -55,6 +62,11 @@ class Agents:
     def __init__(self, runs_dir: Path, checkpoints_dir: Path):
         self.runs_dir = Path(runs_dir)
         self.checkpoints_dir = Path(checkpoints_dir)
+        # meta file -> (its stat key, its parsed meta), from the last listing. Every tab looks
+        # twice per `rescan_every_s`, and a sweep's runs/ holds hundreds of checkpoints: an
+        # unchanged file is stat-ed, not read and parsed again. A published dict is never
+        # changed (each listing builds a new one), so tabs listing at once need no lock.
+        self._metas: dict[Path, tuple[tuple[int, ...], dict[str, Any]]] = {}
 
     def public(self, text: str) -> str:
         """`text` with the lab's two directories written as the lab names them (`runs/`,
@@ -72,9 +84,25 @@ class Agents:
     def list(self) -> dict[str, dict]:
         """name -> metadata, for every readable checkpoint (unreadable ones are skipped)."""
         out: dict[str, dict] = {}
-        _found(self.checkpoints_dir, "", out, sweeps=False)
-        _found(self.runs_dir, "runs/", out, sweeps=True)
+        seen: dict[Path, tuple[tuple[int, ...], dict[str, Any]]] = {}
+        read = lambda path: self._read_meta(path, seen)  # noqa: E731
+        _found(self.checkpoints_dir, "", out, read, sweeps=False)
+        _found(self.runs_dir, "runs/", out, read, sweeps=True)
+        self._metas = seen  # entries of agents gone from disk go with the old dict
         return out
+
+    def _read_meta(self, path: Path, seen: dict) -> dict[str, Any]:
+        """A checkpoint's meta, parsed again only when its file changed. Checkpoints are
+        written by rename, so a new one is a new inode; a file replaced between the stat and
+        the read is cached under the old key and read again at the next look."""
+        file = resolve_checkpoint(path) / META
+        st = os.stat(file)
+        key = (st.st_dev, st.st_ino, st.st_mtime_ns, st.st_ctime_ns, st.st_size)
+        hit = self._metas.get(file)
+        meta = hit[1] if hit is not None and hit[0] == key else read_meta(file.parent)
+        if time.time_ns() - st.st_mtime_ns > RACY_NS:
+            seen[file] = (key, meta)
+        return meta
 
     def names(self, env: str) -> list[str]:
         return [n for n, m in self.list().items() if m.get("env") == env]
@@ -122,7 +150,9 @@ def _is_run(path: Path) -> bool:
     return (path / rundir.CONFIG).exists()
 
 
-def _found(root: Path, prefix: str, out: dict[str, dict], sweeps: bool) -> None:
+def _found(
+    root: Path, prefix: str, out: dict[str, dict], read: Callable[[Path], dict[str, Any]], sweeps: bool
+) -> None:
     """Add the agents under `root` to `out`. With `sweeps`, a directory that is neither an
     agent nor a run (no config.json) is read as a sweep's output and searched once more."""
     if not root.is_dir():
@@ -133,9 +163,10 @@ def _found(root: Path, prefix: str, out: dict[str, dict], sweeps: bool) -> None:
         except ValueError:
             continue  # a link out of root
         try:
-            meta, _ = read_policy_meta(path)
+            meta = read(path)
         except (CheckpointError, ValueError, OSError):
             if sweeps and path.is_dir() and not (root / name).is_symlink() and not _is_run(path):
-                _found(path, f"{prefix}{name}/", out, sweeps=False)  # a link in runs/ would list it twice
+                # Never through a link in runs/: it would list the same runs twice.
+                _found(path, f"{prefix}{name}/", out, read, sweeps=False)
             continue
         out[prefix + name] = meta

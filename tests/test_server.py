@@ -1,6 +1,7 @@
 """The lab's handlers without a browser: goals, rollouts, jobs, several sessions."""
 
 import json
+import os
 import re
 import shutil
 import threading
@@ -242,6 +243,40 @@ def test_a_sweeps_runs_are_agents_one_level_down_and_no_further(tmp_path, tiny_c
     ):
         with pytest.raises(ValueError):
             agents.path(name)
+
+
+def test_a_listing_reads_only_the_metas_that_changed(tmp_path, tiny_checkpoints, monkeypatch):
+    """Every tab lists agents twice per rescan: an unchanged meta is stat-ed, not parsed."""
+    import app.agents as agents_module
+
+    reads: list[Path] = []
+    real = agents_module.read_meta
+    monkeypatch.setattr(agents_module, "read_meta", lambda d: reads.append(Path(d)) or real(d))
+    runs = tmp_path / "runs"
+    for name in ("a", "b", "c"):
+        shutil.copytree(tiny_checkpoints / "push-objgrip-futureactual", runs / name / "checkpoint")
+    old = time.time() - 60
+    for meta in runs.glob("*/checkpoint/meta.json"):
+        os.utime(meta, (old, old))
+    agents = Agents(runs, tmp_path / "none")
+    assert list(agents.list()) == ["runs/a", "runs/b", "runs/c"] and len(reads) == 3
+    assert list(agents.list()) == ["runs/a", "runs/b", "runs/c"] and len(reads) == 3  # none read again
+    # A checkpoint written anew (by rename, as every writer here does) is read again; the rest not.
+    b = runs / "b" / "checkpoint" / "meta.json"
+    tmp = b.with_suffix(".tmp")
+    tmp.write_text(json.dumps({**json.loads(b.read_text()), "episodes": 12345}))
+    os.replace(tmp, b)
+    assert agents.list()["runs/b"]["episodes"] == 12345 and len(reads) == 4
+    # Edited in place within a file-time tick of the read (same size, inode and, on coarse
+    # clocks, mtime): a meta this fresh is never cached, so the edit shows at the next look.
+    text = b.read_text().replace("12345", "54321")
+    b.write_text(text)
+    assert agents.list()["runs/b"]["episodes"] == 54321
+    b.write_text(text.replace("54321", "11111"))
+    assert agents.list()["runs/b"]["episodes"] == 11111
+    shutil.rmtree(runs / "c")
+    assert list(agents.list()) == ["runs/a", "runs/b"]
+    assert all("/c/" not in str(f) for f in agents._metas)  # a deleted agent leaves the cache
 
 
 def test_jobs_panel_launches_from_the_gui_and_lists_the_new_agent(lab):
