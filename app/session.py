@@ -347,28 +347,34 @@ class Session:
         seconds on the message line, it would hide every refusal."""
         try:
             if not self.closed.is_set():
-                self._refresh_agents()
+                self._refresh_agents(keep_picks=True)
             self.agents_failing = False
         except Exception:
             if not self.agents_failing:
                 log.warning("looking for new or deleted agents failed", exc_info=True)
             self.agents_failing = True
 
-    def _refresh_agents(self) -> list[str]:
+    def _refresh_agents(self, keep_picks: bool = False) -> list[str]:
         """Both Agent menus show the disk and what plays, after every load and every few
         seconds (runs come from the CLI and other labs too, not only from this tab's jobs).
         A playing agent stays listed while it plays (its weights are in memory, its files may
         be gone); with no agent A, "(none)" comes first and is shown, so picking any agent is
         a change the browser reports, and a menu never names an agent that is not loaded.
-        With no env, no agent can act: both menus hold "(none)" alone. Returns the env's agents."""
+        With no env, no agent can act: both menus hold "(none)" alone. Returns the env's agents.
+
+        `keep_picks` (the timed look): a menu showing a pick whose load is still queued keeps
+        it, if it is still listed; set back to what plays, it would show the old name until
+        the load ran. Every load refreshes the menus again when it is done or refused."""
         names = [] if self.sim is None else self.agents.names(self.sim.env_name)
 
         def menu(dd: Any, loaded: str | None, head: list[str]) -> None:
             options = [*head, *names, *([loaded] if loaded is not None and loaded not in names else [])]
+            shown = dd.value
             if tuple(options) != tuple(dd.options):
-                dd.options = options
-            if dd.value != (loaded or "(none)"):
-                dd.value = loaded or "(none)"
+                dd.options = options  # (viser shows the first option if the value is not one)
+            want = shown if keep_picks and shown in options else loaded or "(none)"
+            if dd.value != want:
+                dd.value = want
 
         menu(self.ui.agent_dd, self.agent_name, [] if self.agent_name else ["(none)"])
         menu(self.ui_b.agent_b_dd, self.name_b, ["(none)"])

@@ -926,6 +926,16 @@ def test_agent_menus_follow_runs_added_and_deleted_on_disk_and_keep_the_agents_p
         s.enqueue(cmd.LoadAgent("runs/c"))
         s.wait_idle()
         assert menus() == (on_disk, "runs/c", ["(none)", *on_disk], "(none)") and s.agent_name == "runs/c"
+        # A pick the browser reported, its load not yet run: the timed look (here, one that
+        # also finds a new run) leaves it shown instead of flicking back to what plays.
+        a_menu.value = "push-objgrip-futureactual"  # (as viser sets it before the pick's handler)
+        shutil.copytree(shipped, lab.runs_dir / "d" / "checkpoint")
+        assert wait_for(lambda: "runs/d" in a_menu.options, 10)
+        time.sleep(0.2)
+        assert a_menu.value == "push-objgrip-futureactual" and s.agent_name == "runs/c"
+        s.enqueue(cmd.RefreshAgents())  # what every load ends with: the menu names what plays
+        s.wait_idle()
+        assert a_menu.value == "runs/c"
 
         def unreadable(env):
             raise PermissionError("runs/ is not readable")
