@@ -109,6 +109,11 @@ class Session:
         self.watch_checked = 0.0
         self.agents_checked = time.perf_counter()
         self.agents_failing = False  # the timed look at the disk failed last time (logged once)
+        # Agent loads (LoadAgent, SetAgentB) put in the queue and not yet run: while one waits,
+        # the timed look leaves its menu on the pick (`_refresh_agents`). Counted on the way in
+        # by any thread, out by the worker, whatever the command then does.
+        self._loads_lock = threading.Lock()
+        self._loads_queued: dict[type, int] = {cmd.LoadAgent: 0, cmd.SetAgentB: 0}
         self._camera_lock = threading.Lock()
         self._camera: tuple[np.ndarray, np.ndarray] | None = None  # the latest view, for the headlight
         self.last_evaluation: tuple[dict, dict] | None = None
@@ -166,7 +171,13 @@ class Session:
         self.ui.message.content = text
 
     def enqueue(self, command: cmd.Command) -> None:
+        self._count_load(command, +1)
         self.commands.put(command)
+
+    def _count_load(self, command: cmd.Command, step: int) -> None:
+        if type(command) in self._loads_queued:
+            with self._loads_lock:
+                self._loads_queued[type(command)] += step
 
     def _on_camera(self, camera: Any) -> None:
         """MuJoCo's headlight shines along the view: keep the latest view for the worker to apply
@@ -194,7 +205,10 @@ class Session:
             except queue.Empty:
                 command = None
             if command is not None:
-                self._run(command)
+                try:
+                    self._run(command)
+                finally:
+                    self._count_load(command, -1)
                 last = time.perf_counter()  # a slow command (a rollout) does not skip frames
             now = time.perf_counter()
             self._run(cmd.Tick(now - last), queued=False)
@@ -362,22 +376,26 @@ class Session:
         a change the browser reports, and a menu never names an agent that is not loaded.
         With no env, no agent can act: both menus hold "(none)" alone. Returns the env's agents.
 
-        `keep_picks` (the timed look): a menu showing a pick whose load is still queued keeps
-        it, if it is still listed; set back to what plays, it would show the old name until
-        the load ran. Every load refreshes the menus again when it is done or refused."""
+        `keep_picks` (the timed look): a menu showing a pick while a load for it is still
+        queued keeps it, if it is still listed; set back to what plays, it would show the old
+        name until the load ran, and every load sets its menu once it is done or refused. With
+        no load queued the menu shows what plays: a refused load whose own refresh failed
+        (the disk unreadable) is set right by the next look that works."""
         names = [] if self.sim is None else self.agents.names(self.sim.env_name)
+        with self._loads_lock:
+            pending = {kind for kind, n in self._loads_queued.items() if n > 0} if keep_picks else set()
 
-        def menu(dd: Any, loaded: str | None, head: list[str]) -> None:
+        def menu(dd: Any, loaded: str | None, head: list[str], load: type) -> None:
             options = [*head, *names, *([loaded] if loaded is not None and loaded not in names else [])]
             shown = dd.value
             if tuple(options) != tuple(dd.options):
                 dd.options = options  # (viser shows the first option if the value is not one)
-            want = shown if keep_picks and shown in options else loaded or "(none)"
+            want = shown if load in pending and shown in options else loaded or "(none)"
             if dd.value != want:
                 dd.value = want
 
-        menu(self.ui.agent_dd, self.agent_name, [] if self.agent_name else ["(none)"])
-        menu(self.ui_b.agent_b_dd, self.name_b, ["(none)"])
+        menu(self.ui.agent_dd, self.agent_name, [] if self.agent_name else ["(none)"], cmd.LoadAgent)
+        menu(self.ui_b.agent_b_dd, self.name_b, ["(none)"], cmd.SetAgentB)
         return names
 
     def _load_agent(self, name: str) -> None:

@@ -926,16 +926,33 @@ def test_agent_menus_follow_runs_added_and_deleted_on_disk_and_keep_the_agents_p
         s.enqueue(cmd.LoadAgent("runs/c"))
         s.wait_idle()
         assert menus() == (on_disk, "runs/c", ["(none)", *on_disk], "(none)") and s.agent_name == "runs/c"
-        # A pick the browser reported, its load not yet run: the timed look (here, one that
-        # also finds a new run) leaves it shown instead of flicking back to what plays.
-        a_menu.value = "push-objgrip-futureactual"  # (as viser sets it before the pick's handler)
+        # Picks the browser reports while the worker is busy, run in a command on the worker.
         shutil.copytree(shipped, lab.runs_dir / "d" / "checkpoint")
-        assert wait_for(lambda: "runs/d" in a_menu.options, 10)
-        time.sleep(0.2)
-        assert a_menu.value == "push-objgrip-futureactual" and s.agent_name == "runs/c"
-        s.enqueue(cmd.RefreshAgents())  # what every load ends with: the menu names what plays
-        s.wait_idle()
-        assert a_menu.value == "runs/c"
+        seen = []
+
+        def busy(command):
+            # A pick whose load will never run (refused while the disk could not be listed, so
+            # its own refresh failed): the timed look shows what plays.
+            a_menu.value = "push-objgrip-futureactual"  # (as viser sets it before the pick's handler)
+            s._poll_agents()
+            seen.append((a_menu.value, "runs/d" in a_menu.options))
+            # A pick whose load is queued behind this command: the look (one that finds a new
+            # run, too) leaves the pick shown instead of flicking back to the old name.
+            a_menu.value = "push-objgrip-futureactual"
+            s.enqueue(cmd.LoadAgent("push-objgrip-futureactual"))
+            shutil.copytree(shipped, lab.runs_dir / "e" / "checkpoint")
+            s._poll_agents()
+            seen.append((a_menu.value, "runs/e" in a_menu.options))
+
+        say, s._handler_table[cmd.Say] = s._handler_table[cmd.Say], busy
+        try:
+            s.enqueue(cmd.Say("busy"))
+            s.wait_idle()
+        finally:
+            s._handler_table[cmd.Say] = say
+        assert seen == [("runs/c", True), ("push-objgrip-futureactual", True)]
+        assert s.agent_name == "push-objgrip-futureactual" == a_menu.value  # the queued load ran
+        assert s._loads_queued == {cmd.LoadAgent: 0, cmd.SetAgentB: 0}
 
         def unreadable(env):
             raise PermissionError("runs/ is not readable")
