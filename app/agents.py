@@ -44,7 +44,7 @@ def _agent_names(root: Path) -> list[str]:
     out = set()
     for n in names:
         live = n.removesuffix(".old")
-        if live == n or (live not in names and not (root / n).is_symlink() and (root / n / META).is_file()):
+        if live == n or (live not in names and not (root / n).is_symlink() and _is_file(root / n / META)):
             out.add(live)
         elif live not in names:
             out.add(n)  # a run that merely ends in .old
@@ -145,6 +145,15 @@ class Agents:
         return safe_child(self.checkpoints_dir, name)
 
 
+def _is_file(path: Path) -> bool:
+    """Path.is_file, False where it may not look (Python 3.11's raises for EACCES): one
+    unreadable entry in a shared runs/ must not hide every other agent."""
+    try:
+        return path.is_file()
+    except OSError:
+        return False
+
+
 def _is_run(path: Path) -> bool:
     """A run directory (its checkpoint may not exist yet), never searched as a sweep's."""
     return (path / rundir.CONFIG).exists()
@@ -165,8 +174,11 @@ def _found(
         try:
             meta = read(path)
         except (CheckpointError, ValueError, OSError):
-            if sweeps and path.is_dir() and not (root / name).is_symlink() and not _is_run(path):
-                # Never through a link in runs/: it would list the same runs twice.
-                _found(path, f"{prefix}{name}/", out, read, sweeps=False)
+            try:
+                if sweeps and path.is_dir() and not (root / name).is_symlink() and not _is_run(path):
+                    # Never through a link in runs/: it would list the same runs twice.
+                    _found(path, f"{prefix}{name}/", out, read, sweeps=False)
+            except OSError:
+                pass  # a directory this user may not enter (another user's private run)
             continue
         out[prefix + name] = meta

@@ -279,6 +279,34 @@ def test_a_listing_reads_only_the_metas_that_changed(tmp_path, tiny_checkpoints,
     assert all("/c/" not in str(f) for f in agents._metas)  # a deleted agent leaves the cache
 
 
+def test_an_entry_this_user_may_not_enter_hides_no_other_agent(tmp_path, tiny_checkpoints, monkeypatch):
+    """A shared runs/ holds other users' private runs (mode 700): Python 3.11's pathlib raises
+    EACCES for what lies inside them. (Root passes every permission check, so the refusal is
+    the OS's answer, played here.)"""
+    runs = tmp_path / "runs"
+    shutil.copytree(tiny_checkpoints / "push-objgrip-futureactual", runs / "mine" / "checkpoint")
+    private = [runs / "theirs", runs / "swap.old"]  # a plain directory and a swap's leftover name
+    for d in private:
+        d.mkdir()
+
+    def refused(f):
+        def call(path, *args, **kwargs):
+            if any(Path(path) == d or d in Path(path).parents for d in private) and (
+                f is real_listdir or Path(path) not in private
+            ):
+                raise PermissionError(13, "Permission denied", str(path))
+            return f(path, *args, **kwargs)
+
+        return call
+
+    real_stat, real_listdir = os.stat, os.listdir
+    monkeypatch.setattr(os, "stat", refused(real_stat))
+    monkeypatch.setattr(os, "listdir", refused(real_listdir))
+    with pytest.raises(PermissionError):
+        (runs / "theirs" / "config.json").exists()  # what the listing meets
+    assert list(Agents(runs, tmp_path / "none").list()) == ["runs/mine"]
+
+
 def test_jobs_panel_launches_from_the_gui_and_lists_the_new_agent(lab):
     s = session(lab)
     try:
