@@ -376,8 +376,8 @@ class Session:
         a change the browser reports, and a menu never names an agent that is not loaded.
         With no env, no agent can act: both menus hold "(none)" alone. Returns the env's agents.
 
-        `keep_picks` (the timed look): a menu showing a pick while a load for it is still
-        queued keeps it, if it is still listed; set back to what plays, it would show the old
+        `keep_picks` (the timed look): a menu showing a pick while a load of its kind is
+        still queued keeps it, if it is still listed; set back to what plays, it would show the old
         name until the load ran, and every load sets its menu once it is done or refused. With
         no load queued the menu shows what plays: a refused load whose own refresh failed
         (the disk unreadable) is set right by the next look that works."""
