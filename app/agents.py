@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -85,7 +86,7 @@ class Agents:
         """name -> metadata, for every readable checkpoint (unreadable ones are skipped)."""
         out: dict[str, dict] = {}
         seen: dict[Path, tuple[tuple[int, ...], dict[str, Any]]] = {}
-        read = lambda path: self._read_meta(path, seen)  # noqa: E731
+        read = partial(self._read_meta, seen=seen)
         _found(self.checkpoints_dir, "", out, read, sweeps=False)
         _found(self.runs_dir, "runs/", out, read, sweeps=True)
         self._metas = seen  # entries of agents gone from disk go with the old dict
