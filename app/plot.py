@@ -242,14 +242,64 @@ def _on(curve: Curve, episodes: np.ndarray) -> np.ndarray:
     return y[order][np.searchsorted(x[order], episodes, side="right") - 1]
 
 
+#: A configuration draws in the same colour and dash in every panel: the goal space picks the
+#: hue (a transferred agent a hue of its own, as Figure 4 sets the two side by side) and the
+#: relabelling the dash. Colours taken in a panel's order moved when a configuration joined
+#: it (PickAndPlace's OBJGRIP-fa went from purple to brown), so two panels, or one panel
+#: before and after, could not be read side by side.
+SPACE_COLOURS = {
+    "OBJGRIP": "tab:blue",
+    "ALL": "tab:green",
+    "OBJ": "tab:orange",
+    "OBJ-0.05": "tab:orange",  # Slide's native space is OBJ, under the paper's name
+    "OBJ-0.03": "tab:red",
+    "GRIP": "tab:blue",  # Reach's one space
+}
+TRANSFER_COLOURS = {"OBJGRIP": "tab:purple", "ALL": "tab:olive"}
+RELABEL_DASHES = {"fa": "-", "f": "--"}
+#: For what the maps leave out (another epsilon, a label with a `[field=...]` suffix beside
+#: its plain twin, two envs in one plot): the first colour and dash the panel has not used.
+SPARE_COLOURS = ("tab:brown", "tab:pink", "tab:gray", "tab:cyan", "black", "tab:red", "tab:olive")
+SPARE_DASHES = ("-", "--", "-.", ":")
+
+
+def line_styles(labels: list[str]) -> dict[str, tuple[str, str]]:
+    """label -> (colour, dash), distinct within the panel while its spares last.
+
+    A label reads `<env> <SPACE>-<f|fa>[ (transfer)][ [field=value, ...]]` (`run_label`,
+    `load_curves`). Mapped styles go first, in sorted order, and spares only to labels left
+    without one, so a mapped configuration keeps its style in every panel that does not
+    hold a twin sorted before it.
+    """
+    styles: dict[str, tuple[str, str]] = {}
+    wanted: dict[str, tuple[str, str]] = {}
+    for label in sorted(labels):
+        _, _, rest = label.partition(" ")
+        paper, *tail = rest.split(" ")
+        space, _, short = paper.rpartition("-")
+        colours = TRANSFER_COLOURS if "(transfer)" in tail else SPACE_COLOURS
+        wanted[label] = (colours.get(space, ""), RELABEL_DASHES.get(short, "-"))
+        if wanted[label][0] and wanted[label] not in styles.values():
+            styles[label] = wanted[label]
+    for label, (_, dash) in wanted.items():
+        if label not in styles:
+            dashes = (dash, *(d for d in SPARE_DASHES if d != dash))
+            taken = set(styles.values())
+            free = [(c, d) for d in dashes for c in SPARE_COLOURS if (c, d) not in taken]
+            styles[label] = free[0] if free else (SPARE_COLOURS[0], dash)
+    return styles
+
+
 def draw(ax: Axes, groups: dict[str, list[Curve]]) -> dict[str, dict]:
-    """One mean line per label and, over several seeds, a min/max band in the line's colour.
+    """One mean line per label in its `line_styles` style and, over several seeds, a min/max
+    band in the line's colour.
 
     Seeds are averaged at the episode counts all of them were evaluated at, so a run still
     training (or one tested every 200 episodes beside one tested every 100) is met at equal
     episodes; the line ends where the shortest run does, and its legend says so.
     """
     summary = {}
+    styles = line_styles(list(groups))
     for label, curves in sorted(groups.items()):
         x = functools.reduce(np.intersect1d, (c[0] for c in curves[1:]), np.unique(curves[0][0]))
         if x.size == 0:
@@ -261,7 +311,8 @@ def draw(ax: Axes, groups: dict[str, list[Curve]]) -> dict[str, dict]:
         legend = f"{label} ({len(curves)} seed{'s' if len(curves) > 1 else ''}"
         if any(c[0].max() > x[-1] for c in curves):
             legend += f", to {int(x[-1]):,} episodes"
-        (line,) = ax.plot(x, ys.mean(0), label=legend + ")")
+        colour, dash = styles[label]
+        (line,) = ax.plot(x, ys.mean(0), color=colour, linestyle=dash, label=legend + ")")
         if len(curves) > 1:
             ax.fill_between(x, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
         summary[label] = {
