@@ -111,7 +111,7 @@ def sweep_eta(rows: list[dict[str, Any]], left: int) -> str:
     return f", about {rundir.duration(seconds)} at {how} ({60 * rate:.0f} episodes/min)"
 
 
-def _run_local(run: RunSpec, shared: bool = False, kept: Path | None = None) -> dict[str, Any]:
+def _run_local(run: RunSpec, cores: int | None = None, kept: Path | None = None) -> dict[str, Any]:
     if run.done():
         return {"run": run.name, "status": "done (skipped)"}
     if kept_done(run, kept):
@@ -126,7 +126,7 @@ def _run_local(run: RunSpec, shared: bool = False, kept: Path | None = None) -> 
     with open(log_path, "ab") as log:
         env = {**os.environ, "OMP_WAIT_POLICY": "PASSIVE"}
         with subprocess.Popen(
-            run.command(shared), stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env
+            run.command(cores), stdout=log, stderr=subprocess.STDOUT, cwd=REPO, env=env
         ) as child:
             try:
                 code = child.wait()
@@ -219,15 +219,21 @@ def run_sweep(
     kept: Path | None = None,
 ) -> list[dict[str, Any]]:
     """Every run of `groups`; `kept`: where finished curves are kept (`kept_done`), or None."""
-    workers = workers or max(1, (os.cpu_count() or 1))
+    machine = os.cpu_count() or 1
+    workers = workers or machine
     results: list[dict[str, Any]] = []
-    # More than one run at a time (Ray may put several on one node): none takes the actor thread.
+    # More than one run at a time (Ray may put several on one node): none takes the actor
+    # thread, and each counts on its share of the cores (`RunSpec.command`): Ray books one CPU
+    # a run, the local pool the machine's cores over its workers.
     shared = sum(map(len, groups)) > 1 and (workers > 1 or backend == "ray")
+    cores = None
+    if shared:
+        cores = 1 if backend == "ray" else max(1, machine // workers)
     if backend == "local":
         # A worker that finishes goes on to the next group's runs, so groups of 3 seeds on 2
         # workers leave no core idle; only a group that starts from a checkpoint (`init`,
         # perhaps an earlier group's run) waits for every run before it.
-        run = functools.partial(_run_local, shared=shared, kept=kept)
+        run = functools.partial(_run_local, cores=cores, kept=kept)
         to_train = [r for g in groups for r in g if will_train(r, kept)]
         with ThreadPoolExecutor(workers) as pool, SweepBar(to_train) as bar:
             try:
@@ -251,7 +257,7 @@ def run_sweep(
         )
         remote = ray.remote(num_cpus=1)(_run_local)
         for runs in groups:
-            for r in ray.get([remote.remote(r, shared=shared, kept=kept) for r in runs]):
+            for r in ray.get([remote.remote(r, cores=cores, kept=kept) for r in runs]):
                 print(json.dumps(r), flush=True)
                 results.append(r)
         return results

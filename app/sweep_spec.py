@@ -57,13 +57,25 @@ class RunSpec:
         """Validates names and overrides before anything runs."""
         return train_config(self, self.overrides)
 
-    def command(self, shared: bool = False) -> list[str]:
-        """`shared`: other runs of the sweep train at the same time, so none takes the actor
-        thread (it is for a run with the cores to itself). Last on the line, so that it
-        wins over the spec's overrides for a new run as for a resumed one."""
+    def command(self, cores: int | None = None) -> list[str]:
+        """`cores`: how many cores are this run's while the sweep's other runs train beside it
+        (None: the machine is its own). Sharing, it takes no actor thread (that is for a run
+        with the cores to itself), and a run whose config leaves torch its default threads
+        (`threads=0`, the `paper` preset: one per core of the machine) takes `cores`
+        instead: two of them on two workers would each spread over every core and meet the
+        other's OpenMP threads at every op (RESULTS "Threads of a sweep's `paper`-preset
+        runs": 1.02x and 1.22x on one thread each, timed side by side). The flags go
+        last on the line, so that they win over the spec's overrides for a new run as for a
+        resumed one; a run's own thread count, set in the spec or before, stays."""
         d = self.run_dir
-        execution = ["--actor-thread", "false"] if shared else []
-        if runstate.has_resume(d):
+        resumed = runstate.has_resume(d)
+        execution: list[str] = []
+        if cores is not None:
+            execution = ["--actor-thread", "false"]
+            threads = (runstate.read_config(d) if resumed else self.config()).threads
+            if threads == 0:
+                execution += ["--threads", str(max(1, cores))]
+        if resumed:
             return [*resume_command(d, self.episodes), *execution]  # a larger budget grows a run
         extra = ["--out", str(d)]
         for k, v in self.overrides.items():

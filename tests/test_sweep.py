@@ -1,6 +1,8 @@
 """Sweeps: spec expansion, resume-or-skip, and the same tiny grid on local and Ray."""
 
+import dataclasses
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -244,11 +246,12 @@ def test_runs_that_share_the_machine_keep_to_one_thread(tmp_path):
     out = tmp_path / "shared"
     (fresh,) = load_spec(write_spec(tmp_path, out, seeds=(0,), episodes=2))[0]
     assert "--actor-thread" not in fresh.command()
-    new = fresh.command(shared=True)
+    new = fresh.command(cores=1)
     assert new[new.index("--actor-thread") + 1] == "false"
+    assert new.count("--threads") == 1  # the spec's own (one); no share added to it
     run_sweep([[fresh]], "local", workers=1)
     (grown,) = load_spec(write_spec(tmp_path, out, seeds=(0,), episodes=4))[0]
-    resumed = grown.command(shared=True)
+    resumed = grown.command(cores=1)
     assert "--resume" in resumed and resumed[resumed.index("--actor-thread") + 1] == "false"
     # ...and `--resume` takes it: the flag is an execution field, not a change to the run.
     assert run_sweep([[grown]], "local", workers=2)[0]["status"] == "done"
@@ -266,28 +269,28 @@ def test_a_free_worker_takes_the_next_groups_run_but_a_transfer_waits(monkeypatc
 
     events, c_started = [], threading.Event()
 
-    def fake(run, shared=False, kept=None):
+    def fake(run, cores=None, kept=None):
         events.append(("start", run.name))
         if run.name == "a":  # still running when the second group's run starts
             assert c_started.wait(30), "the second group waited for the first"
         if run.name == "c":
             c_started.set()
         events.append(("end", run.name))
-        return {"run": run.name, "status": "done", "shared": shared}
+        return {"run": run.name, "status": "done", "cores": cores}
 
     monkeypatch.setattr(app.sweep, "_run_local", fake)
     a, b, c = (_fake_run(tmp_path, n) for n in "abc")
     t = _fake_run(tmp_path, "t", init="runs/x/c")  # starts from a run before it
     results = run_sweep([[a, b], [c], [t]], "local", workers=2)
     assert [r["run"] for r in results] == ["a", "b", "c", "t"]  # reported in the spec's order
-    assert all(r["shared"] for r in results)
+    assert all(r["cores"] == max(1, (os.cpu_count() or 1) // 2) for r in results)
     assert events.index(("start", "t")) > max(events.index(("end", n)) for n in "abc")
 
 
 def test_runs_a_stop_cut_off_go_on_before_fresh_ones_but_never_past_a_transfer(monkeypatch, tmp_path):
     started = []
 
-    def fake(run, shared=False, kept=None):
+    def fake(run, cores=None, kept=None):
         started.append(run.name)
         return {"run": run.name, "status": "done"}
 
@@ -306,7 +309,7 @@ def test_a_failed_launch_starts_no_further_runs(monkeypatch, tmp_path):
 
     started = []
 
-    def fake(run, shared=False, kept=None):
+    def fake(run, cores=None, kept=None):
         started.append(run.name)
         if run.name == "a":
             raise OSError("cannot start a trainer")
@@ -325,7 +328,7 @@ def test_a_resumed_run_whose_launch_fails_stops_the_sweep_before_the_runs_ahead_
 
     started = []
 
-    def fake(run, shared=False, kept=None):
+    def fake(run, cores=None, kept=None):
         started.append(run.name)
         if run.name == "c":
             raise OSError("cannot start a trainer")
@@ -340,12 +343,33 @@ def test_a_resumed_run_whose_launch_fails_stops_the_sweep_before_the_runs_ahead_
     assert started[0] == "c" and "b" not in started, f"runs ahead of c started after its failure: {started}"
 
 
+def test_a_run_that_leaves_torch_its_default_threads_takes_its_share_of_the_cores(tmp_path):
+    """Two `paper`-preset runs on two workers would each spread over every core otherwise."""
+
+    def with_threads(out, threads):
+        spec = json.loads(write_spec(tmp_path, out, seeds=(0,), episodes=2).read_text())
+        spec["groups"][0]["overrides"]["threads"] = threads
+        (tmp_path / f"{out.name}.json").write_text(json.dumps(spec))
+        return load_spec(tmp_path / f"{out.name}.json")[0][0]
+
+    def flags(command):
+        return [command[i + 1] for i, a in enumerate(command) if a == "--threads"]
+
+    default = with_threads(tmp_path / "default", 0)
+    assert flags(default.command(cores=3))[-1] == "3" and flags(default.command()) == ["0"]
+    assert flags(with_threads(tmp_path / "own", 2).command(cores=3)) == ["2"]  # its own stays
+    assert dataclasses.replace(default, preset="paper", overrides={}).config().threads == 0
+    run_sweep([[default]], "local", workers=1)
+    resumed = dataclasses.replace(default, episodes=4).command(cores=2)
+    assert "--resume" in resumed and flags(resumed) == ["2"]  # read from the run's config.json
+
+
 def test_the_shared_flag_wins_over_a_specs_own_override(tmp_path):
     spec = json.loads(write_spec(tmp_path, tmp_path / "o", seeds=(0,), episodes=2).read_text())
     spec["groups"][0]["overrides"]["actor_thread"] = True
     (tmp_path / "o.json").write_text(json.dumps(spec))
     ((run,),) = load_spec(tmp_path / "o.json")
-    command = run.command(shared=True)
+    command = run.command(cores=1)
     flags = [command[i + 1] for i, a in enumerate(command) if a == "--actor-thread"]
     assert flags[-1] == "false"  # argparse takes the last
 
@@ -599,7 +623,7 @@ def test_a_run_that_dies_before_training_is_failed_with_its_log_named(tmp_path, 
 
     ((run,),) = load_spec(write_spec(tmp_path, tmp_path / "out", seeds=(0,)))
     monkeypatch.setattr(
-        app.sweep_spec.RunSpec, "command", lambda self, shared=False: [sys.executable, "-c", "exit(3)"]
+        app.sweep_spec.RunSpec, "command", lambda self, cores=None: [sys.executable, "-c", "exit(3)"]
     )
     (result,) = run_sweep([[run]], workers=1)
     log = tmp_path / "out" / f"{run.name}.log"
@@ -662,7 +686,7 @@ def test_an_early_failure_is_recorded_only_for_a_run_dir_the_launch_made(tmp_pat
     ((first, second, third),) = load_spec(write_spec(tmp_path, tmp_path / "out", seeds=(0, 1, 2)))
     ends = {first.name: "exit(3)", second.name: "exit(3)", third.name: "import os; os.kill(os.getpid(), 9)"}
     monkeypatch.setattr(
-        app.sweep_spec.RunSpec, "command", lambda self, shared=False: [sys.executable, "-c", ends[self.name]]
+        app.sweep_spec.RunSpec, "command", lambda self, cores=None: [sys.executable, "-c", ends[self.name]]
     )
     second.run_dir.mkdir(parents=True)
     (second.run_dir / rundir.PROGRESS).write_text("{damaged")  # someone's record, unreadable: left alone
