@@ -202,7 +202,9 @@ def main(argv: list[str] | None = None) -> int:
         help="JSON sweep spec(s) (see experiments/); several run as one queue, in order, on one pool",
     )
     p.add_argument("--backend", choices=["local", "ray"], default="local")
-    p.add_argument("--workers", type=positive_int, default=None, help="runs at once (default: CPU count)")
+    p.add_argument(
+        "--workers", type=positive_int, default=None, help="runs at once (default: the cores it may use)"
+    )
     p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
     p.add_argument("--status", action="store_true", help="print where each run stands; start nothing")
     p.add_argument(

@@ -257,37 +257,49 @@ SPACE_COLOURS = {
 }
 TRANSFER_COLOURS = {"OBJGRIP": "tab:purple", "ALL": "tab:olive"}
 RELABEL_DASHES = {"fa": "-", "f": "--"}
-#: For what the maps leave out (another epsilon, a label with a `[field=...]` suffix beside
-#: its plain twin, two envs in one plot): the first colour and dash the panel has not used.
-SPARE_COLOURS = ("tab:brown", "tab:pink", "tab:gray", "tab:cyan", "black", "tab:red", "tab:olive")
-SPARE_DASHES = ("-", "--", "-.", ":")
+#: For a configuration the maps leave out (another epsilon, a label with a `[field=...]`
+#: suffix beside its plain twin, a second env in one plot): the first colour the panel has not
+#: used, none of them a mapped one; past these, mapped colours the panel does not use, then
+#: repeats.
+SPARE_COLOURS = (
+    "tab:brown", "tab:pink", "tab:gray", "tab:cyan", "black", "gold",
+    "navy", "teal", "magenta", "lime", "maroon", "slateblue",
+)  # fmt: skip
 
 
 def line_styles(labels: list[str]) -> dict[str, tuple[str, str]]:
-    """label -> (colour, dash), distinct within the panel while its spares last.
+    """label -> (colour, dash): one colour per configuration less its relabelling, so an f/fa
+    pair shares its hue and parts by dash, and no two configurations of a panel share a
+    colour while the spares last.
 
     A label reads `<env> <SPACE>-<f|fa>[ (transfer)][ [field=value, ...]]` (`run_label`,
-    `load_curves`). Mapped styles go first, in sorted order, and spares only to labels left
-    without one, so a mapped configuration keeps its style in every panel that does not
-    hold a twin sorted before it.
+    `load_curves`). Mapped colours go first, in sorted order, and spares only to the
+    configurations left without one, so a mapped configuration keeps its colour in every
+    panel that holds no configuration sorted before it that wants the same colour.
     """
-    styles: dict[str, tuple[str, str]] = {}
-    wanted: dict[str, tuple[str, str]] = {}
+    configuration: dict[str, str] = {}  # label -> the label less its relabelling
+    dashes: dict[str, str] = {}
+    wanted: dict[str, str] = {}  # configuration -> its mapped colour, "" where none
     for label in sorted(labels):
-        _, _, rest = label.partition(" ")
+        env, _, rest = label.partition(" ")
         paper, *tail = rest.split(" ")
         space, _, short = paper.rpartition("-")
+        if short not in RELABEL_DASHES or not space:  # not a paper label: a configuration alone
+            space, short = paper, ""
+        configuration[label] = " ".join([env, space, *tail])
+        dashes[label] = RELABEL_DASHES.get(short, "-")
         colours = TRANSFER_COLOURS if "(transfer)" in tail else SPACE_COLOURS
-        wanted[label] = (colours.get(space, ""), RELABEL_DASHES.get(short, "-"))
-        if wanted[label][0] and wanted[label] not in styles.values():
-            styles[label] = wanted[label]
-    for label, (_, dash) in wanted.items():
-        if label not in styles:
-            dashes = (dash, *(d for d in SPARE_DASHES if d != dash))
-            taken = set(styles.values())
-            free = [(c, d) for d in dashes for c in SPARE_COLOURS if (c, d) not in taken]
-            styles[label] = free[0] if free else (SPARE_COLOURS[0], dash)
-    return styles
+        wanted.setdefault(configuration[label], colours.get(space, ""))
+    colour: dict[str, str] = {}
+    for config, want in wanted.items():
+        if want and want not in colour.values():
+            colour[config] = want
+    mapped = (*SPACE_COLOURS.values(), *TRANSFER_COLOURS.values())
+    spares = [*SPARE_COLOURS, *dict.fromkeys(c for c in mapped if c not in colour.values())]
+    free = iter(c for c in spares if c not in colour.values())
+    for i, config in enumerate(c for c in wanted if c not in colour):
+        colour[config] = next(free, spares[i % len(spares)])
+    return {label: (colour[configuration[label]], dashes[label]) for label in labels}
 
 
 def draw(ax: Axes, groups: dict[str, list[Curve]]) -> dict[str, dict]:
@@ -314,7 +326,10 @@ def draw(ax: Axes, groups: dict[str, list[Curve]]) -> dict[str, dict]:
         colour, dash = styles[label]
         (line,) = ax.plot(x, ys.mean(0), color=colour, linestyle=dash, label=legend + ")")
         if len(curves) > 1:
-            ax.fill_between(x, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
+            # An f/fa pair shares its hue: the dashed line's band is hatched, so two
+            # overlapping bands still say whose is whose.
+            hatch = None if dash == "-" else "///"
+            ax.fill_between(x, ys.min(0), ys.max(0), color=colour, alpha=0.2, hatch=hatch, linewidth=0)
         summary[label] = {
             "seeds": len(curves),
             "drawn_to": int(x[-1]),

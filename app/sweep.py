@@ -211,6 +211,27 @@ def check_devices(groups: list[list[RunSpec]], kept: Path | None = None) -> None
                 raise ValueError(f"{run.name}: {e}") from None
 
 
+def machine_cores() -> int:
+    """The cores this process may run on: its affinity (taskset, a container's cpuset), as
+    torch counts them for its default threads, not every core of the host."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # no affinity call outside Linux
+        return os.cpu_count() or 1
+
+
+def core_share(machine: int, workers: int, runs: int, backend: str = "local") -> int | None:
+    """How many cores each run counts on while the sweep's other runs train beside it
+    (`RunSpec.command`), or None where one run trains at a time. The local pool trains
+    min(workers, runs) at once, so 2 runs on 16 cores get 8 each, not 16 // workers. Ray
+    books one CPU a run (and sets OMP_NUM_THREADS to it in its workers, which the flag makes
+    the run's config.json say too)."""
+    if backend == "ray":
+        return 1 if runs > 1 else None
+    at_once = min(workers, runs)
+    return max(1, machine // at_once) if at_once > 1 else None
+
+
 def run_sweep(
     groups: list[list[RunSpec]],
     backend: str = "local",
@@ -219,22 +240,15 @@ def run_sweep(
     kept: Path | None = None,
 ) -> list[dict[str, Any]]:
     """Every run of `groups`; `kept`: where finished curves are kept (`kept_done`), or None."""
-    machine = os.cpu_count() or 1
-    workers = workers or machine
+    workers = workers or machine_cores()
     results: list[dict[str, Any]] = []
-    # More than one run at a time (Ray may put several on one node): none takes the actor
-    # thread, and each counts on its share of the cores (`RunSpec.command`): Ray books one CPU
-    # a run, the local pool the machine's cores over its workers.
-    shared = sum(map(len, groups)) > 1 and (workers > 1 or backend == "ray")
-    cores = None
-    if shared:
-        cores = 1 if backend == "ray" else max(1, machine // workers)
+    to_train = [r for g in groups for r in g if will_train(r, kept)]
+    cores = core_share(machine_cores(), workers, len(to_train), backend)
     if backend == "local":
         # A worker that finishes goes on to the next group's runs, so groups of 3 seeds on 2
         # workers leave no core idle; only a group that starts from a checkpoint (`init`,
         # perhaps an earlier group's run) waits for every run before it.
         run = functools.partial(_run_local, cores=cores, kept=kept)
-        to_train = [r for g in groups for r in g if will_train(r, kept)]
         with ThreadPoolExecutor(workers) as pool, SweepBar(to_train) as bar:
             try:
                 for segment in _segments(groups):

@@ -59,22 +59,21 @@ class RunSpec:
 
     def command(self, cores: int | None = None) -> list[str]:
         """`cores`: how many cores are this run's while the sweep's other runs train beside it
-        (None: the machine is its own). Sharing, it takes no actor thread (that is for a run
-        with the cores to itself), and a run whose config leaves torch its default threads
-        (`threads=0`, the `paper` preset: one per core of the machine) takes `cores`
-        instead: two of them on two workers would each spread over every core and meet the
-        other's OpenMP threads at every op (RESULTS "Threads of a sweep's `paper`-preset
-        runs": 1.02x and 1.22x on one thread each, timed side by side). The flags go
-        last on the line, so that they win over the spec's overrides for a new run as for a
-        resumed one; a run's own thread count, set in the spec or before, stays."""
+        (None: the machine is its own; `core_share`). Sharing, it takes no actor thread (that
+        is for a run with the cores to itself), and a run that the spec leaves on torch's
+        default threads (`threads=0`, as the `paper` preset does or an override says; torch
+        takes one per core of the machine) takes `cores` instead: two of them on two workers
+        would each spread over every core (on 2 cores that costs nothing measurable under the
+        sweep's passive OpenMP wait, RESULTS "Threads of a sweep's `paper`-preset runs"; on
+        16 it puts 32 threads on them). A resumed one is told its count every time, the
+        default included, since its config.json keeps the share of the sweep that ran it
+        last. A thread count the spec sets stays. The flags go last on the line, so that they
+        win over the spec's overrides for a new run as for a resumed one."""
         d = self.run_dir
         resumed = runstate.has_resume(d)
-        execution: list[str] = []
-        if cores is not None:
-            execution = ["--actor-thread", "false"]
-            threads = (runstate.read_config(d) if resumed else self.config()).threads
-            if threads == 0:
-                execution += ["--threads", str(max(1, cores))]
+        execution = [] if cores is None else ["--actor-thread", "false"]
+        if self.config().threads == 0 and (cores is not None or resumed):
+            execution += ["--threads", str(cores or 0)]
         if resumed:
             return [*resume_command(d, self.episodes), *execution]  # a larger budget grows a run
         extra = ["--out", str(d)]

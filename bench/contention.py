@@ -93,11 +93,11 @@ def train_for(seconds: float, threads: int, flags: tuple[str, ...], env: dict, c
             cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, **env}
         )
         try:
-            start = _wait_progress(run / "progress.json", lambda p: p.get("updates", 0) > 0, 300)
+            start = wait_progress(run / "progress.json", lambda p: p.get("updates", 0) > 0, 300)
             time.sleep(seconds)
             # progress.json is written once a batch of episodes (200 updates here): a run slower
             # than a batch per `seconds` would show none, so wait for the next write.
-            end = _wait_progress(run / "progress.json", lambda p: p["updates"] > start["updates"], 600)
+            end = wait_progress(run / "progress.json", lambda p: p["updates"] > start["updates"], 600)
         finally:
             # SIGKILL, not SIGTERM: a stopped run saves its whole state first, which beside a
             # competitor can take minutes, and this one is thrown away.
@@ -117,7 +117,7 @@ def _read(path: Path) -> dict:
     return json.loads(path.read_text())
 
 
-def _wait_progress(path: Path, ok, timeout: float) -> dict:
+def wait_progress(path: Path, ok, timeout: float) -> dict:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         try:

@@ -2,7 +2,6 @@
 
 import dataclasses
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -279,11 +278,12 @@ def test_a_free_worker_takes_the_next_groups_run_but_a_transfer_waits(monkeypatc
         return {"run": run.name, "status": "done", "cores": cores}
 
     monkeypatch.setattr(app.sweep, "_run_local", fake)
+    monkeypatch.setattr(app.sweep, "machine_cores", lambda: 8)
     a, b, c = (_fake_run(tmp_path, n) for n in "abc")
     t = _fake_run(tmp_path, "t", init="runs/x/c")  # starts from a run before it
     results = run_sweep([[a, b], [c], [t]], "local", workers=2)
     assert [r["run"] for r in results] == ["a", "b", "c", "t"]  # reported in the spec's order
-    assert all(r["cores"] == max(1, (os.cpu_count() or 1) // 2) for r in results)
+    assert all(r["cores"] == 4 for r in results)  # 8 cores, 2 workers
     assert events.index(("start", "t")) > max(events.index(("end", n)) for n in "abc")
 
 
@@ -343,6 +343,16 @@ def test_a_resumed_run_whose_launch_fails_stops_the_sweep_before_the_runs_ahead_
     assert started[0] == "c" and "b" not in started, f"runs ahead of c started after its failure: {started}"
 
 
+def test_each_run_shares_the_cores_with_the_runs_training_at_once():
+    from app.sweep import core_share
+
+    assert core_share(16, 16, 2) == 8  # two runs on a 16-core box: not 16 // 16
+    assert core_share(2, 2, 6) == 1 and core_share(16, 2, 5) == 8
+    assert core_share(2, 2, 1) is None and core_share(8, 1, 5) is None  # one at a time
+    assert core_share(3, 2, 2) == 1
+    assert core_share(16, 4, 3, "ray") == 1 and core_share(16, 4, 1, "ray") is None
+
+
 def test_a_run_that_leaves_torch_its_default_threads_takes_its_share_of_the_cores(tmp_path):
     """Two `paper`-preset runs on two workers would each spread over every core otherwise."""
 
@@ -358,10 +368,16 @@ def test_a_run_that_leaves_torch_its_default_threads_takes_its_share_of_the_core
     default = with_threads(tmp_path / "default", 0)
     assert flags(default.command(cores=3))[-1] == "3" and flags(default.command()) == ["0"]
     assert flags(with_threads(tmp_path / "own", 2).command(cores=3)) == ["2"]  # its own stays
-    assert dataclasses.replace(default, preset="paper", overrides={}).config().threads == 0
+    paper = dataclasses.replace(default, preset="paper", overrides={})
+    assert flags(paper.command(cores=2)) == ["2"] and flags(paper.command()) == []
     run_sweep([[default]], "local", workers=1)
-    resumed = dataclasses.replace(default, episodes=4).command(cores=2)
-    assert "--resume" in resumed and flags(resumed) == ["2"]  # read from the run's config.json
+    # As an earlier sweep on more cores leaves it: its config.json says 8, the spec still 0.
+    config = json.loads((default.run_dir / rundir.CONFIG).read_text())
+    (default.run_dir / rundir.CONFIG).write_text(json.dumps({**config, "threads": 8}))
+    grown = dataclasses.replace(default, episodes=4)
+    assert flags(grown.command(cores=2))[-1] == "2" and flags(grown.command())[-1] == "0"
+    assert run_sweep([[grown]], "local", workers=1)[0]["status"] == "done"  # --resume takes it
+    assert json.loads((default.run_dir / rundir.CONFIG).read_text())["threads"] == 0
 
 
 def test_the_shared_flag_wins_over_a_specs_own_override(tmp_path):
