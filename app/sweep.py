@@ -240,10 +240,11 @@ def run_sweep(
     kept: Path | None = None,
 ) -> list[dict[str, Any]]:
     """Every run of `groups`; `kept`: where finished curves are kept (`kept_done`), or None."""
-    workers = workers or machine_cores()
+    machine = machine_cores()
+    workers = workers or machine
     results: list[dict[str, Any]] = []
     to_train = [r for g in groups for r in g if will_train(r, kept)]
-    cores = core_share(machine_cores(), workers, len(to_train), backend)
+    cores = core_share(machine, workers, len(to_train), backend)
     if backend == "local":
         # A worker that finishes goes on to the next group's runs, so groups of 3 seeds on 2
         # workers leave no core idle; only a group that starts from a checkpoint (`init`,

@@ -106,11 +106,17 @@ def train_for(seconds: float, threads: int, flags: tuple[str, ...], env: dict, c
             if competitor_proc is not None:
                 os.killpg(competitor_proc.pid, signal.SIGKILL)
                 competitor_proc.wait(30)
-        span = max(end["wall_s"] - start["wall_s"], 1e-9)
-        return {
-            "updates_per_s": (end["updates"] - start["updates"]) / span,
-            "transitions_per_s": (end["env_steps"] - start["env_steps"]) / span,
-        }
+        return rates_between(start, end)
+
+
+def rates_between(start: dict, end: dict) -> dict[str, float]:
+    """Gradient steps and transitions a second between two progress.json records of one run,
+    by its own `wall_s` (training time, not the bench's clock)."""
+    span = max(end["wall_s"] - start["wall_s"], 1e-9)
+    return {
+        "updates_per_s": (end["updates"] - start["updates"]) / span,
+        "transitions_per_s": (end["env_steps"] - start["env_steps"]) / span,
+    }
 
 
 def _read(path: Path) -> dict:

@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 
 from app.sweep import core_share, machine_cores  # noqa: E402
 from app.sweep_spec import RunSpec  # noqa: E402
-from bench.contention import wait_progress  # noqa: E402
+from bench.contention import rates_between, wait_progress  # noqa: E402
 from bench.results import publish  # noqa: E402
 
 WORKERS = 2
@@ -76,16 +76,7 @@ def side_by_side(seconds: float, arrangement: str) -> list[dict[str, float]]:
             for child in children:  # SIGKILL: a stopped run would save its whole state first
                 child.kill()
                 child.wait(30)
-    rates = []
-    for start, end in zip(starts, ends, strict=True):
-        span = max(end["wall_s"] - start["wall_s"], 1e-9)
-        rates.append(
-            {
-                "updates_per_s": (end["updates"] - start["updates"]) / span,
-                "transitions_per_s": (end["env_steps"] - start["env_steps"]) / span,
-            }
-        )
-    return rates
+    return [rates_between(start, end) for start, end in zip(starts, ends, strict=True)]
 
 
 def main() -> None:

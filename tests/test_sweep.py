@@ -249,11 +249,12 @@ def test_runs_that_share_the_machine_keep_to_one_thread(tmp_path):
     assert new[new.index("--actor-thread") + 1] == "false"
     assert new.count("--threads") == 1  # the spec's own (one); no share added to it
     run_sweep([[fresh]], "local", workers=1)
-    (grown,) = load_spec(write_spec(tmp_path, out, seeds=(0,), episodes=4))[0]
+    grown, beside = load_spec(write_spec(tmp_path, out, seeds=(0, 1), episodes=4))[0]
     resumed = grown.command(cores=1)
     assert "--resume" in resumed and resumed[resumed.index("--actor-thread") + 1] == "false"
-    # ...and `--resume` takes it: the flag is an execution field, not a change to the run.
-    assert run_sweep([[grown]], "local", workers=2)[0]["status"] == "done"
+    # ...and `--resume` takes it: the flag is an execution field, not a change to the run. Two
+    # runs at once on two workers, so the sweep does pass it.
+    assert [r["status"] for r in run_sweep([[grown, beside]], "local", workers=2)] == ["done", "done"]
 
 
 def _fake_run(tmp_path, name, init=None):
